@@ -1,0 +1,35 @@
+# Two commands on a fresh machine: `make repro` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+export DVC_NO_ANALYTICS := 1
+export PYTHONUNBUFFERED := 1
+# Stage commands call `python`: make it the project environment.
+export PATH := $(abspath $(BIN)):$(PATH)
+
+.PHONY: setup repro test test-all bench clean
+
+$(BIN)/uwdepth: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# The pinned CPU-friendly torch first: an unpinned torch pulls a multi-GB CUDA build.
+	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[test,export]'
+	touch $@
+
+setup: $(BIN)/uwdepth
+
+repro: setup
+	$(BIN)/dvc repro
+
+test: setup
+	$(BIN)/python -m pytest
+
+test-all: setup
+	$(BIN)/python -m pytest -m ''
+
+bench: setup
+	$(BIN)/python -m uwdepth.bench --out reports
+
+clean:
+	rm -rf data/raw data/splits data/cache data/models data/eval dvclive

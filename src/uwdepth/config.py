@@ -1,0 +1,343 @@
+"""Typed, validated configuration: every knob of params.yaml, checked once at a stage's door.
+
+Stages call :func:`load_params` and pass the typed pieces to the library; the
+library never reads params.yaml. An unknown key, a wrong type or an out-of-range
+value raises :class:`~uwdepth.errors.ConfigError` naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from uwdepth.errors import ConfigError
+
+
+def _bounded(default, lo=None, hi=None, **extra):
+    """A dataclass field with a validated range (inclusive) and optional extra rules."""
+    return field(default=default, metadata={"min": lo, "max": hi, **extra})
+
+
+def _listed(*values):
+    return field(default_factory=lambda: list(values))
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    """The embedded benchmark: rendered canyon scenes in FLSea's layout."""
+
+    seed: int = 0
+    scenes: int = _bounded(4, 1, 64)
+    frames: int = _bounded(200, 3, 100_000)
+    width: int = _bounded(192, 16, 4096)
+    height: int = _bounded(120, 16, 4096)
+    water: list[Literal["oceanic", "coastal", "green", "turbid"]] = _listed("coastal", "oceanic", "green", "turbid")
+    speed: float = _bounded(0.25, 0.001, 2.0)
+    vehicle_light_scenes: list[int] = _listed(2)
+
+
+@dataclass(frozen=True)
+class FlseaConfig:
+    """Real FLSea-VI canyons: an extracted copy (root) or an archive (url + sha256)."""
+
+    root: str | None = None
+    url: str | None = None
+    sha256: str | None = None
+    scenes: list[str] = _listed("flatiron", "horse_canyon", "tiny_canyon", "u_canyon")
+    calibration: str | None = None
+
+
+@dataclass(frozen=True)
+class FolderConfig:
+    """A user's own footage: a folder of frames or a video file, plus intrinsics."""
+
+    path: str | None = None
+    intrinsics: str | None = None
+    every: int = _bounded(1, 1, 10_000)
+    max_frames: int | None = _bounded(None, 3, 10_000_000)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    source: Literal["synthetic", "flsea", "folder"] = "synthetic"
+    val_frames: int = _bounded(10, 0, 1_000_000)
+    train_only_scenes: list[str] = _listed("canyon_1")
+    synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
+    flsea: FlseaConfig = field(default_factory=FlseaConfig)
+    folder: FolderConfig = field(default_factory=FolderConfig)
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Training resolution; both must be multiples of 32 (five stride-2 stages)."""
+
+    width: int = _bounded(96, 32, 4096, multiple=32)
+    height: int = _bounded(64, 32, 4096, multiple=32)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    encoder: Literal["resnet18", "resnet34", "hrnet18"] = "resnet18"
+    decoder: Literal["monodepth2", "diffnet"] = "monodepth2"
+    width: float = _bounded(0.25, 0.05, 2.0)
+    pose_width: float = _bounded(0.25, 0.05, 2.0)
+    min_depth: float = _bounded(0.1, 1e-4, 1e4)
+    max_depth: float = _bounded(100.0, 1e-3, 1e5)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = _bounded(600, 1, 10_000_000)
+    batch_size: int = _bounded(8, 1, 4096)
+    lr: float = _bounded(2e-4, 1e-8, 1.0)
+    lr_step: int = _bounded(450, 1, 10_000_000)
+    lr_gamma: float = _bounded(0.1, 0.0, 1.0)
+    frame_ids: list[int] = _listed(0, -1, 1)
+    seeds: list[int] = _listed(0)
+    checkpoint_every: int = _bounded(100, 1, 10_000_000)
+    log_every: int = _bounded(20, 1, 10_000_000)
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int | None = _bounded(None, 1, 1024)
+    init_from: str | None = None
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """In-air pretraining on the twin scenes, the embedded analogue of KITTI weights."""
+
+    enabled: bool = True
+    steps: int = _bounded(600, 1, 10_000_000)
+
+
+@dataclass(frozen=True)
+class LvwConfig:
+    enabled: bool = False
+    kernel: int = _bounded(25, 3, 255, odd=True)
+    normalize: Literal["image", "batch"] = "image"
+    weight_identity: bool = True
+
+
+@dataclass(frozen=True)
+class CorrConfig:
+    enabled: bool = False
+    weight: float = _bounded(1e-5, 0.0, 1e3)
+    reduce: Literal["image", "batch"] = "image"
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    alpha: float = _bounded(0.1, 0.0, 1.0)
+    smoothness: float = _bounded(1e-3, 0.0, 1e3)
+    automask: bool = True
+    lvw: LvwConfig = field(default_factory=LvwConfig)
+    corr: CorrConfig = field(default_factory=CorrConfig)
+
+
+@dataclass(frozen=True)
+class HomomorphicConfig:
+    enabled: bool = False
+    variant: Literal["paper", "authors"] = "paper"
+    cutoff_range: list[float] = _listed(0.0, 250.0)
+    order: int = _bounded(2, 1, 16)
+    p: float = _bounded(1.0, 0.0, 1.0)
+    apply_to: Literal["input", "input_and_target"] = "input"
+    variants: int = _bounded(4, 1, 64)
+    reference_width: int = _bounded(968, 1, 100_000)
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    color_jitter: bool = True
+    flip: bool = True
+    homomorphic: HomomorphicConfig = field(default_factory=HomomorphicConfig)
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """One row of the paper's Table I: what differs from the shared loss/augment sections."""
+
+    alpha: float = _bounded(0.1, 0.0, 1.0)
+    lvw: bool = False
+    corr: bool = False
+    aug: bool = False
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    test_frames: int = _bounded(30, 1, 1_000_000)
+    min_depth: float = _bounded(1e-3, 0.0, 1e4)
+    max_depth: float = _bounded(80.0, 1e-3, 1e5)
+    bg_scenes: list[str] = field(default_factory=list)
+    batch_size: int = _bounded(16, 1, 4096)
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    preview_frames: int = _bounded(4, 1, 64)
+    max_frame_gap: int = _bounded(6, 1, 100)
+
+
+@dataclass(frozen=True)
+class Params:
+    data: DataConfig = field(default_factory=DataConfig)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    ablations: dict[str, Ablation] = field(default_factory=lambda: {"full": Ablation(lvw=True, corr=True, aug=True)})
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
+
+    def ablation(self, name: str) -> tuple[LossConfig, AugmentConfig]:
+        """The loss and augmentation settings of one ablation: the shared sections with its overrides."""
+        if name not in self.ablations:
+            raise ConfigError(f"params.yaml: no ablation named {name!r} (have: {', '.join(self.ablations)})")
+        row = self.ablations[name]
+        loss = dataclasses.replace(
+            self.loss,
+            alpha=row.alpha,
+            lvw=dataclasses.replace(self.loss.lvw, enabled=row.lvw),
+            corr=dataclasses.replace(self.loss.corr, enabled=row.corr),
+        )
+        homomorphic = dataclasses.replace(self.augment.homomorphic, enabled=row.aug)
+        return loss, dataclasses.replace(self.augment, homomorphic=homomorphic)
+
+
+# ---------------------------------------------------------------- validation
+def _describe(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(v) for v in typing.get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join("null" if a is type(None) else _describe(a) for a in typing.get_args(tp))
+    if origin is list:
+        return f"a list of {_describe(typing.get_args(tp)[0])}"
+    if origin is dict:
+        return "a mapping"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(tp, str(tp))
+
+
+def _convert(tp, value, key: str, meta: dict):
+    origin = typing.get_origin(tp)
+    bad = ConfigError(f"params.yaml: {key} must be {_describe(tp)}, got {value!r}")
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], value, key, meta)
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise bad
+        return value
+    if origin is list:
+        if not isinstance(value, list):
+            raise bad
+        (item_tp,) = typing.get_args(tp)
+        return [_convert(item_tp, v, f"{key}[{i}]", {}) for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise bad
+        _, item_tp = typing.get_args(tp)
+        return {str(k): _convert(item_tp, v, f"{key}.{k}", {}) for k, v in value.items()}
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, key)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        return _check_range(value, key, meta)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+            raise bad
+        return _check_range(float(value), key, meta)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad
+        return value
+    raise TypeError(f"unsupported config type {tp}")  # a bug in this module, not user input
+
+
+def _check_range(value, key: str, meta: dict):
+    lo, hi = meta.get("min"), meta.get("max")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(f"params.yaml: {key} = {value!r} is out of range [{lo}, {hi}]")
+    if meta.get("odd") and value % 2 == 0:
+        raise ConfigError(f"params.yaml: {key} = {value!r} must be odd")
+    multiple = meta.get("multiple")
+    if multiple and value % multiple:
+        raise ConfigError(f"params.yaml: {key} = {value!r} must be a multiple of {multiple}")
+    return value
+
+
+def _build(cls, data, prefix: str):
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"params.yaml: {prefix or 'the file'} must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(map(str, data)) - set(fields))
+    if unknown:
+        where = prefix or "top level"
+        raise ConfigError(f"params.yaml: unknown key {unknown[0]!r} in {where} (allowed: {', '.join(fields)})")
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data:
+            key = f"{prefix}.{name}" if prefix else name
+            kwargs[name] = _convert(hints[name], data[name], key, dict(f.metadata))
+    return cls(**kwargs)
+
+
+def _check_consistency(params: Params) -> None:
+    low, high = params.augment.homomorphic.cutoff_range if len(params.augment.homomorphic.cutoff_range) == 2 else (1, 0)
+    if not 0 <= low <= high:
+        raise ConfigError("params.yaml: augment.homomorphic.cutoff_range must be [low, high] with 0 <= low <= high")
+    ids = params.train.frame_ids
+    if len(ids) < 2 or ids[0] != 0 or 0 in ids[1:] or len(set(ids)) != len(ids):
+        raise ConfigError("params.yaml: train.frame_ids must start with 0 and list distinct non-zero source offsets, "
+                          f"got {ids}")
+    if not params.ablations:
+        raise ConfigError("params.yaml: ablations must name at least one training run")
+    if not params.train.seeds:
+        raise ConfigError("params.yaml: train.seeds must list at least one seed")
+    if params.model.min_depth >= params.model.max_depth:
+        raise ConfigError("params.yaml: model.min_depth must be smaller than model.max_depth")
+    if params.eval.min_depth >= params.eval.max_depth:
+        raise ConfigError("params.yaml: eval.min_depth must be smaller than eval.max_depth")
+    if not params.data.synthetic.water:
+        raise ConfigError("params.yaml: data.synthetic.water must list at least one water type")
+
+
+def parse_params(data: Any) -> Params:
+    """Validate a parsed params mapping into :class:`Params` (raises ConfigError)."""
+    params = _build(Params, data, "")
+    _check_consistency(params)
+    return params
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    """Read and validate a params file with YAML's safe loader."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(err).split())})") from None
+    return parse_params(data)

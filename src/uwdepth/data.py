@@ -1,0 +1,338 @@
+"""The on-disk dataset: FLSea's layout, its readers, and the paper's split rule.
+
+Every source (embedded benchmark, FLSea, a user's footage) ends up as::
+
+    data/raw/dataset.yaml                       what is where, intrinsics per scene
+    data/raw/<group>/<scene>/<scene>/imgs/<stem>.tiff
+    data/raw/<group>/<scene>/<scene>/depth/<stem>_SeaErra_abs_depth.tif   (float32 m, 0 = none)
+    data/raw/<group>/<scene>/<scene>/masks/<stem>_background.png          (optional)
+
+so the rest of the pipeline has one reader. Frame ids are scene-qualified:
+``<scene>/<stem>``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from uwdepth.errors import UwdepthError
+
+IMAGE_DIR, DEPTH_DIR, MASK_DIR = "imgs", "depth", "masks"
+DEPTH_SUFFIX = "_SeaErra_abs_depth.tif"
+MASK_SUFFIX = "_background.png"
+FLSEA_MASK_SUFFIX = "_skyMask.png"  # FLSea ships its sky masks beside the images
+IMAGE_EXTENSIONS = (".tiff", ".tif", ".png", ".jpg", ".jpeg")
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics at a given image size, plus optional OpenCV distortion coefficients."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, ...] = ()
+
+    def scaled(self, width: int, height: int) -> "Intrinsics":
+        """The same camera for an image resized to width x height (distortion is size-free)."""
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, self.dist)
+
+    def matrix(self) -> np.ndarray:
+        """K: [3,3] float64."""
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], dtype=np.float64)
+
+    def to_dict(self) -> dict:
+        return {"width": int(self.width), "height": int(self.height), "fx": float(self.fx),
+                "fy": float(self.fy), "cx": float(self.cx), "cy": float(self.cy),
+                "dist": [float(d) for d in self.dist]}
+
+
+def intrinsics_from_dict(data, source: str) -> Intrinsics:
+    """Validate intrinsics given as ``fx, fy, cx, cy`` or a 3x3 ``K``, with ``width``, ``height``."""
+    if not isinstance(data, dict):
+        raise UwdepthError(f"{source}: intrinsics must be a mapping with width, height and fx/fy/cx/cy or K")
+    try:
+        width, height = int(data["width"]), int(data["height"])
+        if "K" in data:
+            K = np.asarray(data["K"], dtype=np.float64)
+            if K.shape != (3, 3):
+                raise UwdepthError(f"{source}: K must be 3x3, got shape {K.shape}")
+            fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        else:
+            fx, fy, cx, cy = (float(data[k]) for k in ("fx", "fy", "cx", "cy"))
+        dist = tuple(float(d) for d in data.get("dist") or ())
+    except KeyError as err:
+        raise UwdepthError(f"{source}: intrinsics lack {err.args[0]!r}") from None
+    except (TypeError, ValueError) as err:
+        raise UwdepthError(f"{source}: intrinsics are not numbers ({err})") from None
+    values = (width, height, fx, fy, cx, cy)
+    if not all(math.isfinite(v) and v > 0 for v in values):
+        raise UwdepthError(f"{source}: intrinsics must be positive and finite, got "
+                           f"width={width} height={height} fx={fx} fy={fy} cx={cx} cy={cy}")
+    if len(dist) not in (0, 4, 5, 8, 12, 14) or not all(math.isfinite(d) for d in dist):
+        raise UwdepthError(f"{source}: dist must hold 4, 5, 8, 12 or 14 finite coefficients, got {len(dist)}")
+    return Intrinsics(width, height, float(fx), float(fy), float(cx), float(cy), dist)
+
+
+def read_intrinsics(path: str | Path) -> Intrinsics:
+    """Read an intrinsics YAML file (see :func:`intrinsics_from_dict`)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise UwdepthError(f"{path}: cannot read intrinsics ({err.strerror})") from None
+    except yaml.YAMLError:
+        raise UwdepthError(f"{path}: intrinsics file is not valid YAML") from None
+    return intrinsics_from_dict(data, str(path))
+
+
+# ---------------------------------------------------------------- image readers
+def read_rgb(path: str | Path) -> np.ndarray:
+    """Read a colour frame as RGB uint8 [H,W,3].
+
+    Grayscale frames are replicated to three channels, 16-bit frames are scaled to
+    8 bits and an alpha channel is dropped; anything else is refused.
+    """
+    path = Path(path)
+    _require_nonempty(path, "image")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None or image.size == 0:
+        raise UwdepthError(f"{path}: cannot decode image (corrupt, truncated or not an image)")
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        raise UwdepthError(f"{path}: expected an 8- or 16-bit image, got {image.dtype}")
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    elif image.ndim == 3 and image.shape[2] == 4:
+        image = image[..., :3]
+    elif image.ndim != 3 or image.shape[2] not in (1, 3):
+        raise UwdepthError(f"{path}: expected an RGB image, got shape {image.shape}")
+    if image.shape[2] == 1:
+        image = np.repeat(image, 3, axis=2)
+    return np.ascontiguousarray(image[..., ::-1])  # OpenCV stores BGR
+
+
+def read_depth(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a float32 depth map in metres [H,W]; 0 marks pixels without ground truth.
+
+    shape: the (H, W) it must have (its image's size). NaN, inf and negative values are refused.
+    """
+    path = Path(path)
+    _require_nonempty(path, "depth map")
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if depth is None:
+        raise UwdepthError(f"{path}: cannot decode depth map (corrupt, truncated or not a TIFF)")
+    if depth.dtype not in (np.float32, np.float64) or depth.ndim != 2:
+        raise UwdepthError(f"{path}: expected a single-channel float32 depth map in metres, "
+                           f"got {depth.dtype} with shape {depth.shape}")
+    if shape is not None and depth.shape != tuple(shape):
+        raise UwdepthError(f"{path}: depth map is {depth.shape[1]}x{depth.shape[0]}, "
+                           f"its image is {shape[1]}x{shape[0]}")
+    if not np.isfinite(depth).all():
+        raise UwdepthError(f"{path}: depth map contains NaN or inf")
+    if (depth < 0).any():
+        raise UwdepthError(f"{path}: depth map contains negative values")
+    return depth.astype(np.float32)
+
+
+def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """Read a background mask (non-zero = open water) as bool [H,W], resized to shape if needed."""
+    path = Path(path)
+    _require_nonempty(path, "mask")
+    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if mask is None:
+        raise UwdepthError(f"{path}: cannot decode mask")
+    if mask.shape != tuple(shape):
+        mask = cv2.resize(mask, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+    return mask > 127
+
+
+def _require_nonempty(path: Path, what: str) -> None:
+    try:
+        size = path.stat().st_size
+    except OSError:
+        raise UwdepthError(f"{path}: {what} not found") from None
+    if size == 0:
+        raise UwdepthError(f"{path}: {what} is an empty file")
+
+
+def write_rgb(path: Path, rgb: np.ndarray) -> None:
+    """Write RGB uint8 [H,W,3] losslessly (TIFF as FLSea)."""
+    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1])):
+        raise UwdepthError(f"{path}: cannot write image")
+
+
+def write_depth(path: Path, depth: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), depth.astype(np.float32)):
+        raise UwdepthError(f"{path}: cannot write depth map")
+
+
+def write_mask(path: Path, mask: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255):
+        raise UwdepthError(f"{path}: cannot write mask")
+
+
+# ---------------------------------------------------------------- scenes
+@dataclass(frozen=True)
+class Frame:
+    """One frame of a scene; depth and mask are None where the data has none."""
+
+    scene: str
+    stem: str
+    image: Path
+    depth: Path | None
+    mask: Path | None
+
+    @property
+    def id(self) -> str:
+        return f"{self.scene}/{self.stem}"
+
+
+@dataclass
+class Scene:
+    """A scene: frames in temporal order, its camera, and its in-air twin folder if any."""
+
+    name: str
+    root: Path
+    intrinsics: Intrinsics
+    frames: list[Frame] = field(default_factory=list)
+    twin_root: Path | None = None
+
+    @property
+    def has_depth(self) -> bool:
+        return bool(self.frames) and all(f.depth is not None for f in self.frames)
+
+    def twin_image(self, frame: Frame) -> Path:
+        """The in-air twin of a frame (same stem under the twin's imgs/)."""
+        if self.twin_root is None:
+            raise UwdepthError(f"scene {self.name}: has no in-air twin")
+        return self.twin_root / IMAGE_DIR / frame.image.name
+
+
+def scan_scene(name: str, root: Path, intrinsics: Intrinsics, require_depth: bool,
+               twin_root: Path | None = None) -> Scene:
+    """List and pair a scene folder's frames (<root>/imgs, depth, masks), sorted by stem."""
+    image_dir = root / IMAGE_DIR
+    if not image_dir.is_dir():
+        raise UwdepthError(f"{image_dir}: missing image folder of scene {name}")
+    images = sorted(p for p in image_dir.iterdir()
+                    if p.suffix.lower() in IMAGE_EXTENSIONS and not p.name.endswith(FLSEA_MASK_SUFFIX))
+    if not images:
+        raise UwdepthError(f"{image_dir}: scene {name} has no frames")
+    depth_dir = root / DEPTH_DIR
+    depths = {p.name[: -len(DEPTH_SUFFIX)]: p for p in depth_dir.glob(f"*{DEPTH_SUFFIX}")} if depth_dir.is_dir() else {}
+    if require_depth and not depths:
+        raise UwdepthError(f"{depth_dir}: scene {name} has no depth maps (*{DEPTH_SUFFIX})")
+    stems = [p.stem for p in images]
+    if depths:
+        unpaired_img = [s for s in stems if s not in depths]
+        unpaired_depth = sorted(set(depths) - set(stems))
+        if unpaired_img:
+            raise UwdepthError(f"{image_dir / images[stems.index(unpaired_img[0])].name}: no depth map "
+                               f"{unpaired_img[0]}{DEPTH_SUFFIX} ({len(unpaired_img)} images unpaired in scene {name})")
+        if unpaired_depth:
+            raise UwdepthError(f"{depths[unpaired_depth[0]]}: depth map without an image "
+                               f"({len(unpaired_depth)} unpaired in scene {name})")
+    frames = []
+    for image, stem in zip(images, stems):
+        mask = root / MASK_DIR / f"{stem}{MASK_SUFFIX}"
+        if not mask.exists():
+            mask = image_dir / f"{stem}{FLSEA_MASK_SUFFIX}"
+        frames.append(Frame(name, stem, image, depths.get(stem), mask if mask.exists() else None))
+    return Scene(name=name, root=root, intrinsics=intrinsics, frames=frames, twin_root=twin_root)
+
+
+DATASET_FILE = "dataset.yaml"
+
+
+def write_dataset_index(raw_dir: Path, source: str, scenes: dict[str, dict]) -> None:
+    """Describe a raw folder. scenes: name -> {path, intrinsics (dict), twin (path|None), depth (bool)}."""
+    text = yaml.safe_dump({"source": source, "scenes": scenes}, sort_keys=False)
+    (raw_dir / DATASET_FILE).write_text(text)
+
+
+def load_dataset(raw_dir: str | Path) -> tuple[str, list[Scene]]:
+    """Read a raw folder written by the download_split stage. Returns (source, scenes)."""
+    raw_dir = Path(raw_dir)
+    index = raw_dir / DATASET_FILE
+    try:
+        data = yaml.safe_load(index.read_text())
+    except OSError:
+        raise UwdepthError(f"{index}: missing; run the download_split stage first") from None
+    except yaml.YAMLError:
+        raise UwdepthError(f"{index}: not valid YAML") from None
+    if not isinstance(data, dict) or not isinstance(data.get("scenes"), dict):
+        raise UwdepthError(f"{index}: malformed dataset index")
+    scenes = []
+    for name, entry in data["scenes"].items():
+        twin = entry.get("twin")
+        scenes.append(scan_scene(name, raw_dir / entry["path"],
+                                 intrinsics_from_dict(entry["intrinsics"], f"{index} ({name})"),
+                                 require_depth=bool(entry.get("depth")),
+                                 twin_root=raw_dir / twin if twin else None))
+    return data.get("source", "unknown"), scenes
+
+
+# ---------------------------------------------------------------- split
+def split_scenes(scenes: list[Scene], test_frames: int, val_frames: int, train_only: list[str],
+                 min_train: int = 3) -> dict[str, list[str]]:
+    """The paper's split, per scene: test = the last ``test_frames`` frames, val = the
+    ``val_frames`` before them, train = the rest. Scenes in ``train_only`` (and scenes
+    without depth) go wholly to train. Returns split -> frame ids in temporal order."""
+    split = {name: [] for name in SPLITS}
+    for scene in scenes:
+        ids = [f.id for f in scene.frames]
+        if scene.name in train_only or not scene.has_depth:
+            split["train"] += ids
+            continue
+        needed = test_frames + val_frames + min_train
+        if len(ids) < needed:
+            raise UwdepthError(f"scene {scene.name}: has {len(ids)} frames, the split needs at least {needed} "
+                               f"(eval.test_frames={test_frames} + data.val_frames={val_frames} + {min_train} to train)")
+        n_train = len(ids) - test_frames - val_frames
+        split["train"] += ids[:n_train]
+        split["val"] += ids[n_train:n_train + val_frames]
+        split["test"] += ids[n_train + val_frames:]
+    if not split["train"]:
+        raise UwdepthError("the split has no training frames")
+    return split
+
+
+def write_splits(split_dir: Path, split: dict[str, list[str]]) -> None:
+    for name in SPLITS:
+        (split_dir / f"{name}.txt").write_text("".join(f"{i}\n" for i in split[name]))
+
+
+def read_split(split_dir: str | Path, name: str) -> list[str]:
+    path = Path(split_dir) / f"{name}.txt"
+    try:
+        return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    except OSError:
+        raise UwdepthError(f"{path}: missing split list; run the download_split stage first") from None
+
+
+def training_targets(frame_ids: list[str], offsets: list[int]) -> list[tuple[int, ...]]:
+    """Indices (target, source...) into ``frame_ids`` for every frame whose temporal
+    neighbours at all ``offsets`` exist in the same scene and the same list.
+
+    frame_ids: one split's ids in temporal order. offsets: e.g. [-1, 1].
+    """
+    scene_of = [fid.split("/", 1)[0] for fid in frame_ids]
+    out = []
+    for i, scene in enumerate(scene_of):
+        js = [i + o for o in offsets]
+        if all(0 <= j < len(frame_ids) and scene_of[j] == scene for j in js):
+            out.append((i, *js))
+    return out

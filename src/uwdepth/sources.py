@@ -1,0 +1,197 @@
+"""Where frames come from: the embedded benchmark, real FLSea, or a user's footage.
+
+Each builder fills an empty raw folder in the layout of :mod:`uwdepth.data` and
+describes it in ``dataset.yaml``; the download_split stage then splits it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from uwdepth import data as layout
+from uwdepth import synthetic
+from uwdepth.config import FlseaConfig, FolderConfig, SyntheticConfig
+from uwdepth.data import Intrinsics
+from uwdepth.errors import UwdepthError
+
+FLSEA_CANYONS_INTRINSICS = Intrinsics(968, 608, 1175.3913, 1174.2805, 466.2595, 271.2117,
+                                      (-0.1328, 0.0980, -0.00473, 0.000713))
+SYNTHETIC_TIMESTAMP0 = 16_000_000_000_000_000  # 17 digits, like FLSea's file stems
+FRAME_PERIOD_US = 50_000  # 20 frames per second
+
+
+def synthetic_scene_specs(cfg: SyntheticConfig) -> list[synthetic.SceneSpec]:
+    """The scenes the benchmark renders, each seeded from cfg.seed and its index."""
+    return [
+        synthetic.SceneSpec(
+            name=f"canyon_{i}", seed=cfg.seed * 1000 + i, frames=cfg.frames, width=cfg.width, height=cfg.height,
+            water=cfg.water[i % len(cfg.water)], speed=cfg.speed, vehicle_light=i in cfg.vehicle_light_scenes)
+        for i in range(cfg.scenes)
+    ]
+
+
+def build_synthetic(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True) -> None:
+    """Render every scene and its in-air twin into raw_dir (FLSea layout plus masks and poses)."""
+    specs = synthetic_scene_specs(cfg)
+    index = {}
+    bar = tqdm(total=sum(s.frames for s in specs), desc="render", unit="frame", mininterval=2, disable=not progress)
+    for spec in specs:
+        rel = Path("canyons") / spec.name / spec.name
+        rel_air = Path("in_air") / spec.name / spec.name
+        root, air = raw_dir / rel, raw_dir / rel_air
+        for folder in (root / layout.IMAGE_DIR, root / layout.DEPTH_DIR, root / layout.MASK_DIR, air / layout.IMAGE_DIR):
+            folder.mkdir(parents=True)
+        intrinsics = _synthetic_intrinsics(spec)
+        pose_lines = []
+        for k, frame in enumerate(synthetic.render_scene(spec)):
+            stem = f"{SYNTHETIC_TIMESTAMP0 + k * FRAME_PERIOD_US:017d}"
+            layout.write_rgb(root / layout.IMAGE_DIR / f"{stem}.tiff", frame.image)
+            layout.write_depth(root / layout.DEPTH_DIR / f"{stem}{layout.DEPTH_SUFFIX}", frame.depth)
+            layout.write_mask(root / layout.MASK_DIR / f"{stem}{layout.MASK_SUFFIX}", frame.background)
+            layout.write_rgb(air / layout.IMAGE_DIR / f"{stem}.tiff", frame.image_air)
+            pose_lines.append(stem + " " + " ".join(f"{v:.6f}" for v in frame.pose[:3].ravel()))
+            bar.update()
+        (root / "poses.txt").write_text("# stem, then the 3x4 camera-to-world matrix row by row (metres)\n"
+                                        + "\n".join(pose_lines) + "\n")
+        (root / "intrinsics.yaml").write_text(_yaml(intrinsics.to_dict()))
+        index[spec.name] = {"path": str(rel), "twin": str(rel_air), "depth": True, "water": spec.water,
+                            "intrinsics": intrinsics.to_dict()}
+    bar.close()
+    layout.write_dataset_index(raw_dir, "synthetic", index)
+
+
+def _synthetic_intrinsics(spec: synthetic.SceneSpec) -> Intrinsics:
+    K = synthetic.intrinsics_for(spec.width, spec.height)
+    return Intrinsics(spec.width, spec.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+
+
+def _yaml(data) -> str:
+    import yaml
+
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+def build_flsea(cfg: FlseaConfig, raw_dir: Path, download_dir: Path) -> None:
+    """Link an extracted FLSea canyons copy into raw_dir (fetching the archive first if asked)."""
+    if cfg.root:
+        root = Path(cfg.root).expanduser()
+    elif cfg.url:
+        from uwdepth.download import fetch_archive
+
+        root = fetch_archive(cfg.url, cfg.sha256, download_dir, download_dir / "flsea")
+    else:
+        raise UwdepthError("params.yaml: data.source is 'flsea' but neither data.flsea.root nor data.flsea.url is set")
+    root = _find_canyons_root(root)
+    calibration = Path(cfg.calibration) if cfg.calibration else root / "calibration.yaml"
+    base = layout.read_intrinsics(calibration) if calibration.exists() else FLSEA_CANYONS_INTRINSICS
+    if cfg.calibration and not calibration.exists():
+        raise UwdepthError(f"{calibration}: calibration file not found (data.flsea.calibration)")
+    index = {}
+    for name in cfg.scenes:
+        scene_dir = root / "canyons" / name
+        if not (scene_dir / name / layout.IMAGE_DIR).is_dir():
+            raise UwdepthError(f"{scene_dir / name / layout.IMAGE_DIR}: missing (FLSea layout is "
+                               "canyons/<scene>/<scene>/{imgs,depth})")
+        link = raw_dir / "canyons" / name
+        link.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(scene_dir.resolve(), link, target_is_directory=True)  # FLSea is tens of GB: never copied
+        first = layout.scan_scene(name, link / name, base, require_depth=True).frames[0]
+        height, width = layout.read_rgb(first.image).shape[:2]
+        intrinsics = _matching_intrinsics(base, width, height, str(first.image))
+        index[name] = {"path": str(Path("canyons") / name / name), "twin": None, "depth": True,
+                       "intrinsics": intrinsics.to_dict()}
+    layout.write_dataset_index(raw_dir, "flsea", index)
+
+
+def _find_canyons_root(root: Path) -> Path:
+    """Accept the folder holding canyons/ or any single folder level above it."""
+    if (root / "canyons").is_dir():
+        return root
+    children = [c for c in root.iterdir() if (c / "canyons").is_dir()] if root.is_dir() else []
+    if len(children) == 1:
+        return children[0]
+    raise UwdepthError(f"{root}: no canyons/ folder here (expected FLSea's canyons/<scene>/<scene>/imgs layout)")
+
+
+def _matching_intrinsics(base: Intrinsics, width: int, height: int, source: str) -> Intrinsics:
+    """Scale intrinsics to a frame size; refuse a different aspect ratio (a crop, not a resize)."""
+    if abs(base.width / base.height - width / height) > 0.01:
+        raise UwdepthError(f"{source}: frames are {width}x{height} but the intrinsics are for "
+                           f"{base.width}x{base.height} (a different aspect ratio)")
+    return base.scaled(width, height)
+
+
+def build_folder(cfg: FolderConfig, raw_dir: Path, progress: bool = True) -> None:
+    """Import a user's frames (a folder of images or a video file) as one scene without depth."""
+    if not cfg.path:
+        raise UwdepthError("params.yaml: data.source is 'folder' but data.folder.path is not set")
+    if not cfg.intrinsics:
+        raise UwdepthError("params.yaml: data.folder.intrinsics must name an intrinsics YAML for your camera")
+    source = Path(cfg.path).expanduser()
+    base = layout.read_intrinsics(cfg.intrinsics)
+    name = source.stem or "footage"
+    rel = Path("footage") / name / name
+    images = raw_dir / rel / layout.IMAGE_DIR
+    images.mkdir(parents=True)
+    count = 0
+    for k, rgb in enumerate(iter_footage(source, cfg.every, cfg.max_frames, progress)):
+        layout.write_rgb(images / f"{k:08d}.tiff", rgb)
+        shape = rgb.shape[:2]
+        count += 1
+    if count < 3:
+        raise UwdepthError(f"{source}: {count} usable frames; training needs at least 3")
+    intrinsics = _matching_intrinsics(base, shape[1], shape[0], str(cfg.intrinsics))
+    layout.write_dataset_index(raw_dir, "folder", {name: {"path": str(rel), "twin": None, "depth": False,
+                                                          "intrinsics": intrinsics.to_dict()}})
+
+
+def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, progress: bool = True):
+    """Yield RGB uint8 [H,W,3] frames of a video file or of a folder's images (sorted by name)."""
+    if source.is_dir():
+        paths = sorted(p for p in source.iterdir() if p.suffix.lower() in layout.IMAGE_EXTENSIONS)
+        if not paths:
+            raise UwdepthError(f"{source}: no images ({', '.join(layout.IMAGE_EXTENSIONS)}) in this folder")
+        shape = None
+        for path in tqdm(paths[::every][:max_frames], desc="import", unit="frame", mininterval=2, disable=not progress):
+            rgb = layout.read_rgb(path)
+            if shape is not None and rgb.shape != shape:
+                raise UwdepthError(f"{path}: frame is {rgb.shape[1]}x{rgb.shape[0]}, earlier frames are "
+                                   f"{shape[1]}x{shape[0]}")
+            shape = rgb.shape
+            yield rgb
+        return
+    if not source.is_file():
+        raise UwdepthError(f"{source}: no such file or folder")
+    capture = cv2.VideoCapture(str(source))
+    if not capture.isOpened():
+        raise UwdepthError(f"{source}: cannot open video (unknown format or corrupt file)")
+    yielded = index = 0
+    try:
+        while max_frames is None or yielded < max_frames:
+            ok, bgr = capture.read()
+            if not ok:
+                break
+            if index % every == 0:
+                yielded += 1
+                yield np.ascontiguousarray(bgr[..., ::-1])
+            index += 1
+    finally:
+        capture.release()
+    if index == 0:
+        raise UwdepthError(f"{source}: video has no decodable frames")
+
+
+def build_raw(source: str, synthetic_cfg: SyntheticConfig, flsea_cfg: FlseaConfig, folder_cfg: FolderConfig,
+              raw_dir: Path, download_dir: Path, progress: bool = True) -> None:
+    """Fill the empty folder raw_dir from the chosen source."""
+    if source == "synthetic":
+        build_synthetic(synthetic_cfg, raw_dir, progress)
+    elif source == "flsea":
+        build_flsea(flsea_cfg, raw_dir, download_dir)
+    else:
+        build_folder(folder_cfg, raw_dir, progress)

@@ -1,0 +1,210 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import REPO, write_flsea_scene
+from uwdepth import data, sources
+from uwdepth.config import FlseaConfig, FolderConfig
+from uwdepth.errors import UwdepthError
+
+
+def _scenes(root, names=("flatiron", "horse_canyon", "tiny_canyon", "u_canyon")):
+    raw = root.parent / "raw"
+    raw.mkdir()
+    sources.build_flsea(FlseaConfig(root=str(root), scenes=list(names)), raw, root.parent / "dl")
+    return data.load_dataset(raw)[1]
+
+
+def test_split_rule_per_scene(flsea_root):
+    scenes = _scenes(flsea_root)
+    split = data.split_scenes(scenes, test_frames=4, val_frames=2, train_only=["horse_canyon"])
+    for scene in scenes:
+        ids = [f.id for f in scene.frames]
+        if scene.name == "horse_canyon":
+            assert all(i in split["train"] for i in ids)
+            continue
+        assert [i for i in split["test"] if i.startswith(scene.name + "/")] == ids[-4:]
+        assert [i for i in split["val"] if i.startswith(scene.name + "/")] == ids[-6:-4]
+        assert [i for i in split["train"] if i.startswith(scene.name + "/")] == ids[:-6]
+    assert len(split["train"]) == 12 + 3 * 6 and len(split["test"]) == 12
+
+
+def test_training_neighbours_stay_in_scene_and_split(flsea_root):
+    scenes = _scenes(flsea_root)
+    split = data.split_scenes(scenes, test_frames=4, val_frames=2, train_only=["horse_canyon"])
+    train = split["train"]
+    samples = data.training_targets(train, [-1, 1])
+    for target, *neighbours in samples:
+        scene = train[target].split("/")[0]
+        assert all(train[j].split("/")[0] == scene for j in neighbours)
+    # each scene loses its first and last training frame as a target
+    assert len(samples) == len(train) - 2 * 4
+
+
+def test_split_refuses_too_few_frames(flsea_root):
+    scenes = _scenes(flsea_root)
+    with pytest.raises(UwdepthError, match="flatiron: has 12 frames, the split needs at least 15"):
+        data.split_scenes(scenes, test_frames=10, val_frames=2, train_only=[])
+
+
+def test_flsea_reader_layout_and_intrinsics(flsea_root):
+    scenes = _scenes(flsea_root)
+    assert [s.name for s in scenes] == ["flatiron", "horse_canyon", "tiny_canyon", "u_canyon"]
+    scene = scenes[0]
+    assert len(scene.frames) == 12 and scene.has_depth
+    assert scene.frames[0].depth.name.endswith("_SeaErra_abs_depth.tif")
+    assert (flsea_root.parent / "raw" / "canyons" / "flatiron").is_symlink()  # never copied
+
+
+def test_flsea_intrinsics_scaled_to_frame_size(tmp_path):
+    root = tmp_path / "FLSea"
+    write_flsea_scene(root, "tiny_canyon", frames=6, size=(121, 76))
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    sources.build_flsea(FlseaConfig(root=str(root), scenes=["tiny_canyon"]), raw, tmp_path / "dl")
+    (scene,) = data.load_dataset(raw)[1]
+    assert scene.intrinsics.width == 121
+    assert scene.intrinsics.fx == pytest.approx(1175.3913 * 121 / 968)
+    assert scene.intrinsics.cy == pytest.approx(271.2117 * 76 / 608)
+
+
+def test_flsea_mask_files_are_not_frames(tmp_path):
+    root = tmp_path / "FLSea"
+    folder = write_flsea_scene(root, "tiny_canyon", frames=5, size=(121, 76))
+    stem = sorted((folder / "imgs").iterdir())[0].stem
+    cv2.imwrite(str(folder / "imgs" / f"{stem}_skyMask.png"), np.zeros((76, 121), np.uint8))
+    scene = data.scan_scene("tiny_canyon", folder, sources.FLSEA_CANYONS_INTRINSICS, require_depth=True)
+    assert len(scene.frames) == 5
+    assert scene.frames[0].mask.name == f"{stem}_skyMask.png"
+
+
+@pytest.mark.parametrize("fault, message", [
+    ("missing_dir", "missing"),
+    ("empty_scene", "has no frames"),
+    ("unpaired_image", "no depth map"),
+    ("unpaired_depth", "depth map without an image"),
+])
+def test_scene_faults(tmp_path, fault, message):
+    root = tmp_path / "FLSea"
+    folder = write_flsea_scene(root, "u_canyon", frames=4)
+    images = sorted((folder / "imgs").iterdir())
+    if fault == "missing_dir":
+        folder = folder.parent / "elsewhere"
+    elif fault == "empty_scene":
+        for p in images:
+            p.unlink()
+    elif fault == "unpaired_image":
+        next((folder / "depth").iterdir()).unlink()
+    elif fault == "unpaired_depth":
+        images[0].unlink()
+    with pytest.raises(UwdepthError, match=message):
+        data.scan_scene("u_canyon", folder, sources.FLSEA_CANYONS_INTRINSICS, require_depth=True)
+
+
+def test_image_readers_refuse_bad_files(tmp_path):
+    truncated = tmp_path / "t.tiff"
+    good = cv2.imencode(".tiff", np.zeros((8, 8, 3), np.uint8))[1].tobytes()
+    truncated.write_bytes(good[: len(good) // 3])
+    empty = tmp_path / "e.tiff"
+    empty.write_bytes(b"")
+    with pytest.raises(UwdepthError, match="t.tiff: cannot decode image"):
+        data.read_rgb(truncated)
+    with pytest.raises(UwdepthError, match="e.tiff: image is an empty file"):
+        data.read_rgb(empty)
+    with pytest.raises(UwdepthError, match="not found"):
+        data.read_rgb(tmp_path / "missing.tiff")
+
+
+def test_image_reader_converts_gray_and_16bit(tmp_path):
+    cv2.imwrite(str(tmp_path / "g.png"), np.full((4, 5), 200, np.uint8))
+    cv2.imwrite(str(tmp_path / "w.png"), np.full((4, 5, 3), 65535, np.uint16))
+    assert data.read_rgb(tmp_path / "g.png").shape == (4, 5, 3)
+    assert data.read_rgb(tmp_path / "w.png").dtype == np.uint8
+    assert data.read_rgb(tmp_path / "w.png").max() == 255
+
+
+@pytest.mark.parametrize("values, shape, message", [
+    (np.full((4, 5), np.nan, np.float32), (4, 5), "NaN or inf"),
+    (np.full((4, 5), np.inf, np.float32), (4, 5), "NaN or inf"),
+    (np.full((4, 5), -1.0, np.float32), (4, 5), "negative"),
+    (np.ones((4, 5), np.float32), (8, 5), "depth map is 5x4, its image is 5x8"),
+    (np.ones((4, 5), np.uint8), (4, 5), "expected a single-channel float32"),
+])
+def test_depth_reader_refuses(tmp_path, values, shape, message):
+    path = tmp_path / "d.tif"
+    cv2.imwrite(str(path), values)
+    with pytest.raises(UwdepthError, match=message):
+        data.read_depth(path, shape)
+
+
+@pytest.mark.parametrize("content, message", [
+    ({"width": 10, "height": 8, "fx": -1, "fy": 1, "cx": 1, "cy": 1}, "positive"),
+    ({"width": 10, "height": 8, "K": [[1, 0], [0, 1]]}, "K must be 3x3"),
+    ({"width": 10, "height": 8, "fx": 1}, "lack 'fy'"),
+    ([1, 2, 3], "must be a mapping"),
+])
+def test_intrinsics_refused(content, message):
+    with pytest.raises(UwdepthError, match=message):
+        data.intrinsics_from_dict(content, "cam.yaml")
+
+
+def test_folder_source_from_video(tmp_path):
+    video = tmp_path / "dive.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 40))
+    for k in range(6):
+        writer.write(np.full((40, 64, 3), 20 * k, np.uint8))
+    writer.release()
+    (tmp_path / "cam.yaml").write_text("width: 640\nheight: 400\nfx: 500\nfy: 500\ncx: 320\ncy: 200\n")
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    sources.build_folder(FolderConfig(path=str(video), intrinsics=str(tmp_path / "cam.yaml"), every=2), raw)
+    source, (scene,) = data.load_dataset(raw)
+    assert source == "folder" and len(scene.frames) == 3 and not scene.has_depth
+    assert scene.intrinsics.fx == pytest.approx(50.0)
+    split = data.split_scenes([scene], test_frames=2, val_frames=1, train_only=[])
+    assert split["test"] == [] and len(split["train"]) == 3
+
+
+def test_folder_source_refuses_undecodable_video(tmp_path):
+    video = tmp_path / "broken.mp4"
+    video.write_bytes(b"\x00not a video at all" * 10)
+    (tmp_path / "cam.yaml").write_text("width: 64\nheight: 40\nfx: 50\nfy: 50\ncx: 32\ncy: 20\n")
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    with pytest.raises(UwdepthError, match="broken.mp4: (cannot open video|video has no decodable frames)"):
+        sources.build_folder(FolderConfig(path=str(video), intrinsics=str(tmp_path / "cam.yaml")), raw)
+
+
+def _run_stage(workdir: Path, stage: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(REPO / "stages" / f"{stage}.py")], cwd=workdir,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_stage_refuses_bad_flsea_root_and_keeps_outputs(tmp_path):
+    (tmp_path / "params.yaml").write_text(f"data:\n  source: flsea\n  flsea:\n    root: {tmp_path / 'nowhere'}\n")
+    (tmp_path / "data" / "raw").mkdir(parents=True)
+    (tmp_path / "data" / "raw" / "keep.txt").write_text("previous output")
+    result = _run_stage(tmp_path, "download_split")
+    assert result.returncode == 1
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().count("\n") == 0 and "nowhere: no canyons/ folder" in result.stderr
+    assert (tmp_path / "data" / "raw" / "keep.txt").read_text() == "previous output"
+    assert not list((tmp_path / "data").glob(".tmp-*"))
+
+
+def test_stage_splits_flsea_root(tmp_path):
+    root = tmp_path / "FLSea"
+    for scene in ("tiny_canyon", "horse_canyon"):
+        write_flsea_scene(root, scene, frames=10, size=(121, 76))
+    (tmp_path / "params.yaml").write_text(
+        "data:\n  source: flsea\n  val_frames: 2\n  train_only_scenes: [horse_canyon]\n"
+        f"  flsea:\n    root: {root}\n    scenes: [horse_canyon, tiny_canyon]\neval:\n  test_frames: 3\n")
+    result = _run_stage(tmp_path, "download_split")
+    assert result.returncode == 0, result.stderr
+    test = (tmp_path / "data" / "splits" / "test.txt").read_text().split()
+    assert len(test) == 3 and all(t.startswith("tiny_canyon/") for t in test)
+    assert len((tmp_path / "data" / "splits" / "train.txt").read_text().split()) == 10 + 5

@@ -1,0 +1,166 @@
+"""Shape, naming and gradient checks for the depth and pose networks.
+
+Everything runs at tiny sizes so the whole file stays well under 20 s on a
+small CPU.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+
+from uwdepth.models import DepthNet, HRNetEncoder, PoseNet, ResnetEncoder, count_parameters, disp_to_depth
+
+ENCODERS = ("resnet18", "resnet34", "hrnet18")
+DECODERS = ("monodepth2", "diffnet")
+SMALL_H, SMALL_W = 32, 64
+
+# torchvision's resnet18 has 11,689,512 parameters; the fc head (512*1000 +
+# 1000) is not part of a depth encoder.
+RESNET18_NO_FC_PARAMS = 11_176_512
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+@pytest.mark.parametrize("encoder,decoder", list(itertools.product(ENCODERS, DECODERS)))
+def test_depthnet_shapes_range_and_gradients(encoder, decoder):
+    net = DepthNet(encoder, decoder, width=0.25)
+    img = torch.rand(2, 3, SMALL_H, SMALL_W)
+    outputs = net(img)
+
+    assert set(outputs) == {("disp", s) for s in range(4)}
+    for scale in range(4):
+        disp = outputs[("disp", scale)]
+        assert disp.shape == (2, 1, SMALL_H // 2**scale, SMALL_W // 2**scale)
+        assert torch.all(disp > 0) and torch.all(disp < 1)
+
+    # Every parameter must receive a gradient: an unused layer would be dead
+    # weight and breaks DistributedDataParallel.
+    sum(d.mean() for d in outputs.values()).backward()
+    missing = [name for name, p in net.named_parameters() if p.grad is None]
+    assert not missing, f"parameters without gradient: {missing}"
+    assert all(torch.isfinite(p.grad).all() for p in net.parameters())
+
+
+def test_encoder_feature_strides_and_channels():
+    img = torch.rand(1, 3, SMALL_H, SMALL_W)
+    for encoder in (ResnetEncoder(18, width=0.25), HRNetEncoder(width=0.25)):
+        features = encoder(img)
+        assert len(features) == 5
+        for level, (feat, channels) in enumerate(zip(features, encoder.num_ch_enc)):
+            stride = 2 ** (level + 1)
+            assert feat.shape == (1, channels, SMALL_H // stride, SMALL_W // stride)
+
+
+def test_encoder_channel_layouts_at_width_one():
+    assert list(ResnetEncoder(18).num_ch_enc) == [64, 64, 128, 256, 512]
+    assert list(HRNetEncoder().num_ch_enc) == [64, 18, 36, 72, 144]
+
+
+def test_subset_of_scales():
+    net = DepthNet("resnet18", "diffnet", width=0.25, scales=(0, 2))
+    outputs = net(torch.rand(1, 3, SMALL_H, SMALL_W))
+    assert set(outputs) == {("disp", 0), ("disp", 2)}
+
+
+@pytest.mark.parametrize("size", [(32, 60), (30, 64), (48, 64)])
+def test_depthnet_rejects_sizes_not_multiple_of_32(size):
+    net = DepthNet("resnet18", "monodepth2", width=0.25)
+    with pytest.raises(ValueError, match="multiples of 32"):
+        net(torch.rand(1, 3, *size))
+
+
+def test_unknown_names_raise():
+    with pytest.raises(ValueError):
+        DepthNet("vgg16", "monodepth2")
+    with pytest.raises(ValueError):
+        DepthNet("resnet18", "unet")
+
+
+def test_posenet_shapes_small_magnitude_and_gradients():
+    net = PoseNet(18, width=0.25)
+    axisangle, translation = net(torch.rand(3, 6, SMALL_H, SMALL_W))
+    assert axisangle.shape == (3, 1, 1, 3)
+    assert translation.shape == (3, 1, 1, 3)
+    # The 0.01 output scaling keeps the initial motion near identity.
+    assert axisangle.abs().max() < 0.1
+    assert translation.abs().max() < 0.1
+
+    (axisangle.sum() + translation.sum()).backward()
+    assert all(p.grad is not None for p in net.parameters())
+
+
+def test_posenet_rejects_wrong_channels():
+    net = PoseNet(18, width=0.25)
+    with pytest.raises(ValueError):
+        net(torch.rand(1, 3, SMALL_H, SMALL_W))
+
+
+def test_resnet18_matches_monodepth2_checkpoint_layout():
+    encoder = ResnetEncoder(18)
+    keys = set(encoder.state_dict())
+    for key in (
+        "encoder.conv1.weight",
+        "encoder.bn1.running_mean",
+        "encoder.layer1.0.conv1.weight",
+        "encoder.layer2.0.downsample.0.weight",
+        "encoder.layer2.0.downsample.1.running_var",
+        "encoder.layer4.1.bn2.running_var",
+    ):
+        assert key in keys
+    # layer1 keeps 64 channels at stride 1, so it has no projection shortcut.
+    assert "encoder.layer1.0.downsample.0.weight" not in keys
+    assert encoder.state_dict()["encoder.conv1.weight"].shape == (64, 3, 7, 7)
+    assert count_parameters(encoder) == RESNET18_NO_FC_PARAMS
+
+
+def test_pose_encoder_and_decoder_layout():
+    net = PoseNet(18)
+    assert net.encoder.state_dict()["encoder.conv1.weight"].shape == (64, 6, 7, 7)
+    decoder_keys = set(net.decoder.state_dict())
+    assert decoder_keys == {f"net.{i}.{p}" for i in range(4) for p in ("weight", "bias")}
+    assert net.decoder.state_dict()["net.3.weight"].shape == (6, 256, 1, 1)
+
+
+def test_monodepth2_decoder_layout():
+    net = DepthNet("resnet18", "monodepth2")
+    state = net.decoder.state_dict()
+    assert state["decoder.0.conv.conv.weight"].shape == (256, 512, 3, 3)
+    # Dispconv for scale 0 comes right after the ten upconv blocks.
+    assert state["decoder.10.conv.weight"].shape == (1, 16, 3, 3)
+
+
+def test_hrnet_diffnet_full_width_forward_backward():
+    net = DepthNet("hrnet18", "diffnet", width=1.0)
+    outputs = net(torch.rand(1, 3, 64, 96))
+    assert outputs[("disp", 0)].shape == (1, 1, 64, 96)
+    assert outputs[("disp", 3)].shape == (1, 1, 8, 12)
+    outputs[("disp", 0)].mean().backward()
+    assert net.encoder.conv1.weight.grad is not None
+
+
+def test_disp_to_depth_values():
+    min_depth, max_depth = 0.1, 100.0
+    disp = torch.tensor([0.0, 1.0, 0.5])
+    scaled, depth = disp_to_depth(disp, min_depth, max_depth)
+    expected_scaled = torch.tensor([0.01, 10.0, 0.01 + 0.5 * (10.0 - 0.01)])
+    assert torch.allclose(scaled, expected_scaled)
+    assert torch.allclose(depth, 1.0 / expected_scaled)
+    assert depth[0].item() == pytest.approx(max_depth)
+    assert depth[1].item() == pytest.approx(min_depth)
+
+    scaled_f, depth_f = disp_to_depth(0.0, 0.5, 20.0)
+    assert scaled_f == pytest.approx(0.05)
+    assert depth_f == pytest.approx(20.0)
+
+
+def test_count_parameters():
+    layer = torch.nn.Linear(3, 4)
+    assert count_parameters(layer) == 16
+    layer.bias.requires_grad_(False)
+    assert count_parameters(layer, trainable_only=True) == 12
