@@ -19,3 +19,139 @@ stages:
     metrics:
       - reports/data.json:
           cache: false
+
+  preprocess:
+    cmd: python stages/preprocess.py
+    deps:
+      - stages/preprocess.py
+      - src/uwdepth/cache.py
+      - src/uwdepth/augment.py
+      - data/raw
+      - data/splits
+    params:
+      - preprocess
+      - augment.homomorphic
+      - data.synthetic.seed
+    outs:
+      - data/cache:
+          cache: false
+
+  pretrain:
+    cmd: python stages/pretrain.py
+    deps:
+      - stages/pretrain.py
+      - src/uwdepth/train.py
+      - src/uwdepth/losses.py
+      - src/uwdepth/geometry.py
+      - src/uwdepth/models
+      - data/cache
+    params:
+      - pretrain
+      - model
+      - train
+      - loss
+      - augment.color_jitter
+      - augment.flip
+    outs:
+      - data/models/pretrain
+      - data/checkpoints/pretrain:
+          persist: true
+          cache: false
+      - reports/train/pretrain:
+          cache: false
+    metrics:
+      - reports/train/pretrain.json:
+          cache: false
+
+  train:
+    foreach: ${ablations}
+    do:
+      cmd: python stages/train.py --ablation ${key}
+      deps:
+        - stages/train.py
+        - src/uwdepth/train.py
+        - src/uwdepth/runs.py
+        - src/uwdepth/losses.py
+        - src/uwdepth/geometry.py
+        - src/uwdepth/augment.py
+        - src/uwdepth/models
+        - data/cache
+        - data/models/pretrain
+      params:
+        - model
+        - train
+        - loss
+        - augment
+        - ablations.${key}
+      outs:
+        - data/models/${key}
+        - data/checkpoints/${key}:
+            persist: true
+            cache: false
+      plots:
+        - reports/train/${key}:
+            cache: false
+            persist: true
+      metrics:
+        - reports/train/${key}.json:
+            cache: false
+
+  evaluate_priors:
+    cmd: python stages/evaluate.py --priors
+    deps:
+      - stages/evaluate.py
+      - src/uwdepth/evaluate.py
+      - src/uwdepth/priors.py
+      - src/uwdepth/metrics.py
+      - data/cache
+    params:
+      - eval
+    metrics:
+      - reports/eval/priors.json:
+          cache: false
+
+  evaluate:
+    foreach: ${ablations}
+    do:
+      cmd: python stages/evaluate.py --ablation ${key}
+      deps:
+        - stages/evaluate.py
+        - src/uwdepth/evaluate.py
+        - src/uwdepth/metrics.py
+        - data/models/${key}
+        - data/cache
+      params:
+        - eval
+        - train.seeds
+      outs:
+        - data/eval/${key}
+      metrics:
+        - reports/eval/${key}.json:
+            cache: false
+
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - src/uwdepth/report.py
+      - src/uwdepth/analysis.py
+      - reports/eval
+      - data/eval
+      - reports/train
+    params:
+      - ablations
+      - report
+      - eval.bg_scenes
+      - loss.lvw
+      - augment.homomorphic
+    outs:
+      - reports/ablation.md:
+          cache: false
+      - reports/ablation.csv:
+          cache: false
+    metrics:
+      - reports/metrics.json:
+          cache: false
+    plots:
+      - reports/figures:
+          cache: false

@@ -47,10 +47,10 @@ model:
   max_depth: 100.0
 
 train:
-  steps: 600
+  steps: 400
   batch_size: 8
   lr: 0.0002
-  lr_step: 450
+  lr_step: 300
   lr_gamma: 0.1
   frame_ids:
     - 0
@@ -66,7 +66,7 @@ train:
 
 pretrain:
   enabled: true
-  steps: 600
+  steps: 400
 
 loss:
   alpha: 0.1                 # L1 weight; 1 - alpha goes to SSIM

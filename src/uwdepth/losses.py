@@ -1,0 +1,184 @@
+"""The training losses: Monodepth2's recipe plus the paper's LVW weighting and L_corr.
+
+Every function is pure (tensors in, tensors out) so each can be unit-tested with
+hand-computed values; :func:`self_supervised_loss` combines them for a batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from uwdepth.physics import ulap_prior
+
+__all__ = ["ssim_loss", "photometric_error", "local_variation_weight", "ulap_prior", "correlation_loss",
+           "smoothness_loss", "LossWeights", "self_supervised_loss"]
+
+SSIM_C1, SSIM_C2 = 0.01**2, 0.03**2
+
+
+def _box_filter(x: torch.Tensor, kernel: int) -> torch.Tensor:
+    """Mean over a kernel x kernel window with reflection padding; keeps [B,C,H,W]."""
+    pad = kernel // 2
+    return F.avg_pool2d(F.pad(x, (pad, pad, pad, pad), mode="reflect"), kernel, stride=1)
+
+
+def ssim_loss(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """(1 - SSIM) / 2 over 3x3 windows, clamped to [0, 1], per pixel and channel.
+
+    x, y: [B,C,H,W] in [0,1]. Returns [B,C,H,W]. The five local moments are pooled in
+    one call over stacked channels, which is markedly faster than five separate pools.
+    """
+    c = x.shape[1]
+    moments = _box_filter(torch.cat([x, y, x * x, y * y, x * y], 1), 3)
+    mu_x, mu_y, xx, yy, xy = moments.split(c, dim=1)
+    sigma_x = xx - mu_x * mu_x
+    sigma_y = yy - mu_y * mu_y
+    sigma_xy = xy - mu_x * mu_y
+    numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
+    denominator = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
+    return torch.clamp((1 - numerator / denominator) / 2, 0, 1)
+
+
+def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float) -> torch.Tensor:
+    """Per-pixel reprojection error alpha * L1 + (1 - alpha) * SSIM loss.
+
+    pred, target: [B,3,H,W] in [0,1]. Returns [B,1,H,W]. Monodepth2 uses alpha = 0.15;
+    the paper argues for 0.1 underwater, where L1 is swamped by lighting changes.
+    """
+    l1 = (pred - target).abs().mean(1, keepdim=True)
+    if alpha == 1.0:
+        return l1
+    return alpha * l1 + (1 - alpha) * ssim_loss(pred, target).mean(1, keepdim=True)
+
+
+def local_variation_weight(img: torch.Tensor, kernel: int = 25, normalize: str = "image") -> torch.Tensor:
+    """LVW: local variance E[x^2] - E[x]^2 over kernel x kernel windows, min-max normalised.
+
+    Texture-less open water has near-zero local variance, so its unreliable
+    reprojection errors get little weight. img: [B,3,H,W] in [0,1]; the variance is
+    computed per channel and averaged. normalize: "image" (each image to [0,1]) or
+    "batch" (one min and max over the whole batch, as the authors' code). Returns [B,1,H,W].
+    """
+    moments = _box_filter(torch.cat([img, img * img], 1), kernel)
+    mean, mean_sq = moments.split(img.shape[1], dim=1)
+    variance = (mean_sq - mean * mean).clamp_min(0).mean(1, keepdim=True)
+    if normalize == "batch":
+        lo, hi = variance.min(), variance.max()
+    elif normalize == "image":
+        flat = variance.flatten(1)
+        lo = flat.min(1).values.view(-1, 1, 1, 1)
+        hi = flat.max(1).values.view(-1, 1, 1, 1)
+    else:
+        raise ValueError(f"normalize must be 'image' or 'batch', got {normalize!r}")
+    return (variance - lo) / (hi - lo).clamp_min(1e-12)
+
+
+def correlation_loss(depth: torch.Tensor, prior: torch.Tensor, reduce: str = "image",
+                     valid: torch.Tensor | None = None) -> torch.Tensor:
+    """L_corr = 1 - Pearson(depth, prior), the ULAP prior as weak supervision.
+
+    depth: [B,1,H,W] predicted depth; prior: [B,1,H,W] u = max(B,G) - R of the
+    un-augmented target; valid: optional [B,1,H,W] bool (default depth > 0).
+    reduce: "image" (mean over images of the per-image correlation) or "batch" (one
+    correlation over all pixels of the batch, as the authors' code). Returns a scalar.
+    """
+    if valid is None:
+        valid = depth > 0
+    valid = valid.to(depth.dtype)
+    if reduce == "batch":
+        depth, prior, valid = depth.reshape(1, -1), prior.reshape(1, -1), valid.reshape(1, -1)
+    elif reduce == "image":
+        depth, prior, valid = depth.flatten(1), prior.flatten(1), valid.flatten(1)
+    else:
+        raise ValueError(f"reduce must be 'image' or 'batch', got {reduce!r}")
+    count = valid.sum(1).clamp_min(1)
+    dc = (depth - (depth * valid).sum(1, keepdim=True) / count[:, None]) * valid
+    pc = (prior - (prior * valid).sum(1, keepdim=True) / count[:, None]) * valid
+    r = (dc * pc).sum(1) / ((dc * dc).sum(1) * (pc * pc).sum(1)).sqrt().clamp_min(1e-12)
+    return (1 - r).mean()
+
+
+def smoothness_loss(disp: torch.Tensor, img: torch.Tensor) -> torch.Tensor:
+    """Edge-aware smoothness of mean-normalised disparity (Monodepth2).
+
+    disp: [B,1,h,w]; img: [B,3,h,w] at the same size. Returns a scalar.
+    """
+    disp = disp / (disp.mean((2, 3), keepdim=True) + 1e-7)
+    grad_disp_x = (disp[:, :, :, :-1] - disp[:, :, :, 1:]).abs()
+    grad_disp_y = (disp[:, :, :-1, :] - disp[:, :, 1:, :]).abs()
+    grad_img_x = (img[:, :, :, :-1] - img[:, :, :, 1:]).abs().mean(1, keepdim=True)
+    grad_img_y = (img[:, :, :-1, :] - img[:, :, 1:, :]).abs().mean(1, keepdim=True)
+    return (grad_disp_x * torch.exp(-grad_img_x)).mean() + (grad_disp_y * torch.exp(-grad_img_y)).mean()
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """The loss settings a training step needs (from the ablation's LossConfig)."""
+
+    alpha: float = 0.1
+    smoothness: float = 1e-3
+    automask: bool = True
+    lvw: bool = False
+    lvw_kernel: int = 25
+    lvw_normalize: str = "image"
+    lvw_identity: bool = True
+    corr: bool = False
+    corr_weight: float = 1e-5
+    corr_reduce: str = "image"
+
+    @classmethod
+    def from_config(cls, loss) -> "LossWeights":
+        return cls(alpha=loss.alpha, smoothness=loss.smoothness, automask=loss.automask,
+                   lvw=loss.lvw.enabled, lvw_kernel=loss.lvw.kernel, lvw_normalize=loss.lvw.normalize,
+                   lvw_identity=loss.lvw.weight_identity, corr=loss.corr.enabled,
+                   corr_weight=loss.corr.weight, corr_reduce=loss.corr.reduce)
+
+
+def self_supervised_loss(warped: torch.Tensor, sources: torch.Tensor, target: torch.Tensor,
+                         disps: list[torch.Tensor], depth0: torch.Tensor, prior: torch.Tensor,
+                         weights: LossWeights, noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """Monodepth2's per-pixel minimum reprojection with automasking, averaged over scales.
+
+    warped: [S,F,B,3,H,W] sources warped into the target at each of S scales (F sources);
+    sources: [F,B,3,H,W] un-warped sources (identity reprojection for automasking);
+    target: [B,3,H,W]; disps: S tensors [B,1,H/2^s,W/2^s]; depth0: [B,1,H,W] scale-0 depth;
+    prior: [B,1,H,W] ULAP of the un-augmented target; noise: [F,B,1,H,W] tie-breaking
+    noise for the identity losses (Monodepth2 adds randn * 1e-5).
+    Returns a dict with "loss" (the total) and every term, all scalars.
+    """
+    S, Fn, B = warped.shape[:3]
+    h, w = target.shape[-2:]
+    reprojection = photometric_error(warped.reshape(S * Fn * B, 3, h, w),
+                                     target.repeat(S * Fn, 1, 1, 1), weights.alpha).reshape(S, Fn, B, h, w)
+    lvw = local_variation_weight(target, weights.lvw_kernel, weights.lvw_normalize)[:, 0] if weights.lvw else None
+    if lvw is not None:
+        reprojection = reprojection * lvw
+    candidates = [reprojection]
+    if weights.automask:
+        identity = photometric_error(sources.reshape(Fn * B, 3, h, w), target.repeat(Fn, 1, 1, 1),
+                                     weights.alpha).reshape(1, Fn, B, h, w)
+        if noise is not None:
+            identity = identity + noise.reshape(1, Fn, B, h, w)
+        if lvw is not None and weights.lvw_identity:
+            identity = identity * lvw
+        candidates.insert(0, identity.expand(S, Fn, B, h, w))
+    per_pixel = torch.cat(candidates, 1).min(1).values  # [S,B,H,W]
+    reprojection_term = per_pixel.mean()
+
+    smooth = torch.zeros((), dtype=target.dtype, device=target.device)
+    for s, disp in enumerate(disps):
+        colour = target if disp.shape[-2:] == (h, w) else F.interpolate(target, size=disp.shape[-2:], mode="area")
+        smooth = smooth + smoothness_loss(disp, colour) / (2**s)
+    smooth_term = weights.smoothness * smooth / S
+
+    terms = {"reprojection": reprojection_term, "smoothness": smooth_term}
+    total = reprojection_term + smooth_term
+    if weights.corr:
+        corr = correlation_loss(depth0, prior, weights.corr_reduce)
+        terms["corr"] = corr
+        total = total + weights.corr_weight * corr
+    terms["loss"] = total
+    return terms

@@ -1,0 +1,341 @@
+"""Self-supervised training: batches from the cache, the view-synthesis step, and the loop.
+
+The loop is a plain function over small pieces (:class:`Batcher`,
+:func:`training_losses`, checkpoint helpers), not a trainer class: each piece is
+testable on its own. Every random draw of step k comes from generators seeded by
+(seed, k), so a run resumed from a checkpoint continues exactly as an
+uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+
+from uwdepth import augment as aug
+from uwdepth import checkpoint as ckpt
+from uwdepth.cache import Cache, SplitCache
+from uwdepth.config import AugmentConfig, ModelConfig
+from uwdepth.data import training_targets
+from uwdepth.errors import UwdepthError
+from uwdepth.geometry import backproject, pose_from_parameters, project
+from uwdepth.losses import LossWeights, self_supervised_loss
+from uwdepth.models import DepthNet, PoseNet, disp_to_depth
+
+SCALES = (0, 1, 2, 3)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything one training run needs; built by a stage from the validated params."""
+
+    model: ModelConfig
+    loss: LossWeights
+    augment: AugmentConfig
+    frame_ids: tuple[int, ...] = (0, -1, 1)
+    steps: int = 600
+    batch_size: int = 8
+    lr: float = 2e-4
+    lr_step: int = 450
+    lr_gamma: float = 0.1
+    seed: int = 0
+    use_twin: bool = False
+    checkpoint_every: int = 100
+    log_every: int = 20
+    device: str = "auto"
+
+    @classmethod
+    def from_config(cls, train, model: ModelConfig, loss, augment: AugmentConfig, seed: int,
+                    steps: int | None = None, use_twin: bool = False) -> "RunConfig":
+        """Assemble a run from the validated TrainConfig, ModelConfig, LossConfig and AugmentConfig."""
+        return cls(model=model, loss=LossWeights.from_config(loss), augment=augment,
+                   frame_ids=tuple(train.frame_ids), steps=steps or train.steps, batch_size=train.batch_size,
+                   lr=train.lr, lr_step=train.lr_step, lr_gamma=train.lr_gamma, seed=seed, use_twin=use_twin,
+                   checkpoint_every=train.checkpoint_every, log_every=train.log_every, device=train.device)
+
+    def fingerprint(self, data_id: str) -> str:
+        """Identifies what a checkpoint was trained for: resuming under another config is refused."""
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str) + data_id
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def select_device(choice: str) -> torch.device:
+    if choice == "cuda" and not torch.cuda.is_available():
+        raise UwdepthError("train.device is 'cuda' but no CUDA device is available")
+    if choice == "auto":
+        choice = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(choice)
+
+
+# ---------------------------------------------------------------- batches
+class Batcher:
+    """Assembles training batches from a cache split, deterministically per step.
+
+    A batch is a dict of tensors: ``inputs`` [B,F,3,H,W] (what the networks see,
+    possibly homomorphic-filtered), ``targets`` [B,F,3,H,W] (what the loss compares),
+    ``prior`` [B,1,H,W] (ULAP of the un-augmented target), ``K`` and ``inv_K`` [B,4,4].
+    """
+
+    def __init__(self, split: SplitCache, Ks: dict[int, np.ndarray], frame_ids: tuple[int, ...],
+                 augment: AugmentConfig, use_twin: bool = False) -> None:
+        self.split = split
+        self.images = split.twin if use_twin else split.frames
+        if self.images is None:
+            raise UwdepthError("in-air pretraining needs the in-air twin, which this dataset does not have")
+        self.samples = np.asarray(training_targets(split.ids, list(frame_ids[1:])), dtype=np.int64)
+        if len(self.samples) == 0:
+            raise UwdepthError("no training frame has all its temporal neighbours "
+                               f"{list(frame_ids[1:])} in the same scene and split")
+        self.augment = augment
+        self.homomorphic = augment.homomorphic if augment.homomorphic.enabled and not use_twin else None
+        if self.homomorphic is not None and split.homomorphic is None:
+            raise UwdepthError("augment.homomorphic is enabled but the cache has no filtered copies; "
+                               "re-run preprocess with augment.homomorphic.variants >= 1")
+        h, w = self.images.shape[1:3]
+        self.width = w
+        self.K = np.zeros((len(split.scene), 4, 4), np.float32)
+        for k, scene in enumerate(split.scene):
+            self.K[k, :3, :3] = Ks[int(scene)]
+            self.K[k, 3, 3] = 1
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def indices(self, step: int, batch_size: int, seed: int) -> np.ndarray:
+        """Sample rows for step (without replacement within a batch). Returns [B]."""
+        rng = np.random.default_rng([seed, step, 0])
+        return rng.choice(len(self.samples), size=batch_size, replace=batch_size > len(self.samples))
+
+    def batch(self, step: int, batch_size: int, seed: int, rows: np.ndarray | None = None) -> dict:
+        rng = np.random.default_rng([seed, step, 1])
+        if rows is None:
+            rows = self.indices(step, batch_size, seed)
+        frames = self.samples[rows]  # [B,F] frame indices
+        targets = self.images[frames.reshape(-1)].reshape(*frames.shape, *self.images.shape[1:])
+        inputs = targets
+        hom = self.homomorphic
+        if hom is not None:
+            V = self.split.homomorphic.shape[0]
+            per_frame = hom.apply_to == "input_and_target"  # the authors' code filters each frame on its own
+            choice = rng.integers(0, V, size=frames.shape if per_frame else frames.shape[:1])
+            use = rng.random(frames.shape if per_frame else frames.shape[:1]) < hom.p
+            if not per_frame:
+                choice = np.repeat(choice[:, None], frames.shape[1], 1)
+                use = np.repeat(use[:, None], frames.shape[1], 1)
+            filtered = self.split.homomorphic[choice.reshape(-1), frames.reshape(-1)].reshape(targets.shape)
+            inputs = np.where(use[..., None, None, None], filtered, targets)
+            if per_frame:
+                targets = inputs
+        prior = np.asarray(self.split.prior[frames[:, 0]], dtype=np.float32)[:, None]
+        K = self.K[frames[:, 0]].copy()
+        if self.augment.flip:
+            flip = rng.random(len(rows)) < 0.5
+            inputs = np.where(flip[:, None, None, None, None], inputs[:, :, :, ::-1], inputs)
+            targets = np.where(flip[:, None, None, None, None], targets[:, :, :, ::-1], targets)
+            prior = np.where(flip[:, None, None, None], prior[..., ::-1], prior)
+            K[flip, 0, 2] = (self.width - 1) - K[flip, 0, 2]  # mirror the principal point too
+
+        def to_tensor(x):
+            return torch.from_numpy(np.ascontiguousarray(x)).permute(0, 1, 4, 2, 3).float().div_(255.0)
+
+        targets_t = to_tensor(targets)
+        inputs_t = targets_t if inputs is targets else to_tensor(inputs)
+        K_t = torch.from_numpy(K)
+        return {"inputs": inputs_t, "targets": targets_t, "prior": torch.from_numpy(np.ascontiguousarray(prior)),
+                "K": K_t, "inv_K": torch.linalg.inv(K_t)}
+
+
+# ---------------------------------------------------------------- the step
+def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tuple[int, ...]) -> list[torch.Tensor]:
+    """Target-to-source transforms for every source, from one batched pose-net call.
+
+    inputs: [B,F,3,H,W] with frame 0 the target. Returns F-1 tensors [B,4,4].
+    Pairs are ordered in time (earlier frame first) and the result inverted for
+    earlier sources, as Monodepth2 does.
+    """
+    b = inputs.shape[0]
+    target = inputs[:, 0]
+    pairs = [torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
+             for j, fid in enumerate(frame_ids[1:], start=1)]
+    axis_angle, translation = pose_net(torch.cat(pairs, 0))
+    axis_angle, translation = axis_angle.float(), translation.float()
+    return [pose_from_parameters(axis_angle[j * b:(j + 1) * b], translation[j * b:(j + 1) * b], invert=fid < 0)
+            for j, fid in enumerate(frame_ids[1:])]
+
+
+def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, weights: LossWeights,
+                    model: ModelConfig, frame_ids: tuple[int, ...], noise_generator: torch.Generator | None = None,
+                    autocast: bool = False) -> dict[str, torch.Tensor]:
+    """One self-supervised step's loss terms for a batch (see :class:`Batcher`).
+
+    All scales and sources are warped in a single ``grid_sample`` call: the
+    lower-scale disparities are upsampled to full resolution first (Monodepth2).
+    """
+    inputs, targets = batch["inputs"], batch["targets"]
+    B, Fn, _, H, W = inputs.shape
+    S, n_src = len(SCALES), Fn - 1
+    with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=autocast):
+        outputs = depth_net(inputs[:, 0])
+        poses = predict_poses(pose_net, inputs, frame_ids)
+    disps = [outputs[("disp", s)].float() for s in SCALES]
+    full = torch.cat([d if d.shape[-2:] == (H, W) else
+                      F.interpolate(d, size=(H, W), mode="bilinear", align_corners=False) for d in disps])
+    _, depth = disp_to_depth(full, model.min_depth, model.max_depth)  # [S*B,1,H,W]
+    points = backproject(depth, batch["inv_K"].repeat(S, 1, 1))
+    K_rep = batch["K"].repeat(S, 1, 1)
+    grids = torch.cat([project(points, K_rep, T.repeat(S, 1, 1), H, W) for T in poses])
+    sources = targets[:, 1:].transpose(0, 1)  # [F-1,B,3,H,W]
+    source_rep = sources.unsqueeze(1).expand(n_src, S, B, 3, H, W).reshape(n_src * S * B, 3, H, W)
+    warped = F.grid_sample(source_rep, grids, mode="bilinear", padding_mode="border", align_corners=True)
+    warped = warped.reshape(n_src, S, B, 3, H, W).transpose(0, 1)
+    noise = None
+    if weights.automask:
+        noise = torch.randn((n_src, B, 1, H, W), generator=noise_generator).to(targets.device) * 1e-5
+    return self_supervised_loss(warped, sources, targets[:, 0], disps, depth[:B], batch["prior"], weights, noise)
+
+
+# ---------------------------------------------------------------- the loop
+@dataclass
+class Networks:
+    depth: DepthNet
+    pose: PoseNet
+
+
+def build_networks(model: ModelConfig) -> Networks:
+    return Networks(DepthNet(model.encoder, model.decoder, width=model.width, scales=SCALES),
+                    PoseNet(18, width=model.pose_width))
+
+
+def model_info(model: ModelConfig, height: int, width: int, intrinsics: dict | None = None) -> dict:
+    """What model.json records so a trained folder can be rebuilt without params.yaml."""
+    return {"encoder": model.encoder, "decoder": model.decoder, "model_width": model.width,
+            "pose_width": model.pose_width, "min_depth": model.min_depth, "max_depth": model.max_depth,
+            "height": height, "width": width, "intrinsics": intrinsics}
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size) under torchrun; (0, 1) otherwise."""
+    if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, init_from: Path | None = None,
+          log: Callable[[int, dict, DepthNet], None] | None = None, progress: bool = True,
+          networks: "Networks | None" = None) -> dict:
+    """Train depth and pose networks; write published-format weights to out_dir.
+
+    Resumes from checkpoint_dir/state.pt when it was written for the same run and data.
+    log(step, metrics, depth_net) receives the loss terms, lr and frames/s every run.log_every steps.
+    networks: train these (e.g. to inspect them afterwards) instead of fresh ones.
+    Returns a summary dict (final loss terms, frames/s, steps, resumed_from).
+    """
+    from tqdm import tqdm
+
+    rank, world = _distributed()
+    device = select_device(run.device)
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    torch.manual_seed(run.seed)
+    nets = networks or build_networks(run.model)
+    if init_from is not None:
+        ckpt.load_weights(init_from, nets.depth, nets.pose)
+    nets.depth.to(device).train()
+    nets.pose.to(device).train()
+    depth_model, pose_model = nets.depth, nets.pose
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        depth_model, pose_model = DDP(nets.depth), DDP(nets.pose)
+    params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+    optimizer = torch.optim.Adam(params, lr=run.lr)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=run.lr_step, gamma=run.lr_gamma)
+
+    split = cache.split("train")
+    batcher = Batcher(split, {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids, run.augment,
+                      use_twin=run.use_twin)
+    fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True))
+    state_path = checkpoint_dir / ckpt.STATE_FILE
+    start = 0
+    state = ckpt.load_state(state_path)
+    if state is not None and state.get("fingerprint") == fingerprint:
+        nets.depth.load_state_dict(state["depth"])
+        nets.pose.load_state_dict(state["pose"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start = int(state["step"])
+    resumed_from = start
+
+    def save_checkpoint(step: int) -> None:
+        if rank == 0:
+            ckpt.save_state(state_path, {"step": step, "fingerprint": fingerprint,
+                                         "depth": nets.depth.state_dict(), "pose": nets.pose.state_dict(),
+                                         "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()})
+
+    autocast = device.type == "cuda"
+    per_rank = max(1, run.batch_size // world)
+    terms: dict[str, float] = {}
+    window_start, window_frames = time.perf_counter(), 0
+    fps = float("nan")
+    bar = tqdm(range(start, run.steps), initial=start, total=run.steps, desc="train", unit="step",
+               mininterval=2, disable=not progress or rank != 0)
+    for step in bar:
+        rows = batcher.indices(step, per_rank * world, run.seed)[rank * per_rank:(rank + 1) * per_rank]
+        batch = {k: v.to(device, non_blocking=True) for k, v in batcher.batch(step, per_rank, run.seed, rows).items()}
+        noise = torch.Generator().manual_seed(hash((run.seed, step)) & 0x7FFFFFFF)
+        out = training_losses(depth_model, pose_model, batch, run.loss, run.model, run.frame_ids, noise, autocast)
+        loss = out["loss"]
+        if not torch.isfinite(loss):
+            raise UwdepthError(f"step {step}: non-finite loss ({_format_terms(out)}); stopped, the last good "
+                               f"checkpoint (step {_saved_step(state_path)}) is kept in {state_path}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
+        if not torch.isfinite(grad_norm):
+            raise UwdepthError(f"step {step}: non-finite gradients ({_format_terms(out)}); stopped, the last good "
+                               f"checkpoint (step {_saved_step(state_path)}) is kept in {state_path}")
+        optimizer.step()
+        scheduler.step()
+        window_frames += per_rank * world
+        done = step + 1
+        if done % run.log_every == 0 or done == run.steps:
+            elapsed = time.perf_counter() - window_start
+            fps = window_frames / elapsed if elapsed > 0 else float("nan")
+            window_start, window_frames = time.perf_counter(), 0
+            terms = {k: float(v.detach()) for k, v in out.items()}
+            if log is not None and rank == 0:
+                log(done, {**terms, "lr": optimizer.param_groups[0]["lr"], "frames_per_s": fps}, nets.depth)
+            bar.set_postfix(loss=f"{terms['loss']:.4f}", fps=f"{fps:.1f}")
+        if done % run.checkpoint_every == 0 and done < run.steps:
+            save_checkpoint(done)
+    bar.close()
+    if run.steps > start:
+        save_checkpoint(run.steps)
+    if rank == 0:
+        info = model_info(run.model, cache.height, cache.width)
+        ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
+    return {"steps": run.steps, "resumed_from": resumed_from, "frames_per_s": round(fps, 2) if math.isfinite(fps) else None,
+            "final": {k: round(v, 6) for k, v in terms.items()}, "world_size": world, "device": str(device)}
+
+
+def _format_terms(out: dict) -> str:
+    return ", ".join(f"{k}={float(v.detach()):.4g}" for k, v in out.items())
+
+
+def _saved_step(path: Path) -> str:
+    state = ckpt.load_state(path)
+    return str(state["step"]) if state else "none"

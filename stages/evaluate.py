@@ -1,0 +1,62 @@
+"""Stage evaluate@<ablation> (or --priors): metrics of a trained ablation on the test split."""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from uwdepth import checkpoint as ckpt
+from uwdepth import data, evaluate
+from uwdepth.atomic import atomic_dir, atomic_write_json
+from uwdepth.cache import Cache
+from uwdepth.config import load_params
+from uwdepth.errors import run_cli
+from uwdepth.train import select_device
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__)
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--ablation")
+    group.add_argument("--priors", action="store_true", help="evaluate the non-learned baselines")
+    args = parser.parse_args(argv)
+    params = load_params()
+    cfg = params.eval
+    name = "priors" if args.priors else args.ablation
+    report = Path("reports/eval") / f"{name}.json"
+    cache = Cache("data/cache")
+    if not cache.has("test"):
+        atomic_write_json(report, {"ablation": name, "skipped": "the data has no ground truth test split"})
+        print(f"evaluate@{name}: skipped, the data has no ground-truth test split (training-only footage)")
+        return 0
+    _, scenes = data.load_dataset("data/raw")
+    split = cache.split("test")
+    test = evaluate.load_test_frames(scenes, split.ids, cfg.bg_scenes)
+    frames = np.asarray(split.frames)
+    if args.priors:
+        shape = test[0].gt.shape
+        mean_depth = evaluate.mean_training_depth(scenes, data.read_split("data/splits", "train"), shape)
+        result = {"ablation": name, "rows": evaluate.evaluate_priors(test, frames, mean_depth, cfg.min_depth,
+                                                                      cfg.max_depth)}
+        atomic_write_json(report, result)
+        print("evaluate@priors: " + ", ".join(f"{k} AbsRel {v['overall']['abs_rel']:.3f}"
+                                              for k, v in result["rows"].items()))
+        return 0
+    device = str(select_device(params.train.device))
+    per_seed = {}
+    with atomic_dir(Path("data/eval") / name) as out:
+        for seed in params.train.seeds:
+            net, info = ckpt.load_depth_model(Path("data/models") / name / f"s{seed}")
+            disps = evaluate.predict_disparity(net, frames, info["min_depth"], info["max_depth"], cfg.batch_size, device)
+            np.save(out / f"disp_s{seed}.npy", disps.astype(np.float16))
+            per_seed[f"s{seed}"] = evaluate.evaluate_depths(test, evaluate.disparity_to_depth(disps), list(disps),
+                                                            cfg.min_depth, cfg.max_depth)
+    result = {"ablation": name, **evaluate.summarize_seeds(per_seed), "seeds": per_seed}
+    atomic_write_json(report, result)
+    m = result["mean"]
+    print(f"evaluate@{name}: AbsRel {m['abs_rel']:.3f} RMSE {m['rmse']:.3f} a1 {m['a1']:.3f} BGerror {m['bg_error']:.3f}")
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))

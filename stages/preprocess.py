@@ -1,0 +1,24 @@
+"""Stage preprocess: decode and resize split frames into the memory-mappable training cache."""
+
+import sys
+from pathlib import Path
+
+from uwdepth import cache, data
+from uwdepth.atomic import atomic_dir
+from uwdepth.config import load_params
+from uwdepth.errors import run_cli
+
+
+def main(argv=None):
+    params = load_params()
+    _, scenes = data.load_dataset("data/raw")
+    splits = {name: data.read_split("data/splits", name) for name in data.SPLITS}
+    with atomic_dir(Path("data/cache")) as out:
+        manifest = cache.build_cache(scenes, splits, out, params.preprocess.width, params.preprocess.height,
+                                     params.augment.homomorphic, seed=params.data.synthetic.seed)
+    counts = {k: len(v["ids"]) for k, v in manifest["splits"].items()}
+    print(f"preprocess: cached {counts} at {params.preprocess.width}x{params.preprocess.height}")
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))

@@ -1,0 +1,106 @@
+import numpy as np
+import pytest
+import torch
+
+from uwdepth.losses import (LossWeights, correlation_loss, local_variation_weight, photometric_error,
+                            self_supervised_loss, smoothness_loss, ssim_loss, ulap_prior)
+
+
+def test_ssim_of_identical_images_is_zero_and_hand_computed_otherwise():
+    x = torch.rand(1, 3, 6, 7)
+    assert torch.allclose(ssim_loss(x, x), torch.zeros_like(x), atol=1e-6)
+    # Constant images a and b: sigma = 0, so SSIM = (2ab + C1) / (a^2 + b^2 + C1).
+    a, b, c1 = 0.2, 0.6, 0.01**2
+    expected = (1 - (2 * a * b + c1) / (a * a + b * b + c1)) / 2
+    got = ssim_loss(torch.full((1, 1, 5, 5), a), torch.full((1, 1, 5, 5), b))
+    assert torch.allclose(got, torch.full_like(got, expected), atol=2e-5)  # float32 moments
+
+
+def test_ssim_matches_per_moment_reference():
+    torch.manual_seed(0)
+    x, y = torch.rand(2, 3, 8, 9), torch.rand(2, 3, 8, 9)
+    pool = torch.nn.AvgPool2d(3, 1)
+    pad = torch.nn.ReflectionPad2d(1)
+    xp, yp = pad(x), pad(y)
+    mx, my = pool(xp), pool(yp)
+    sx = pool(xp * xp) - mx**2
+    sy = pool(yp * yp) - my**2
+    sxy = pool(xp * yp) - mx * my
+    c1, c2 = 0.01**2, 0.03**2
+    ref = torch.clamp((1 - (2 * mx * my + c1) * (2 * sxy + c2) / ((mx**2 + my**2 + c1) * (sx + sy + c2))) / 2, 0, 1)
+    assert torch.allclose(ssim_loss(x, y), ref, atol=1e-6)
+
+
+def test_photometric_error_weights_l1_and_ssim():
+    x, y = torch.full((1, 3, 4, 4), 0.2), torch.full((1, 3, 4, 4), 0.6)
+    l1 = 0.4
+    s = ssim_loss(x, y).mean()
+    for alpha in (0.0, 0.1, 0.15, 1.0):
+        got = photometric_error(x, y, alpha)
+        assert got.shape == (1, 1, 4, 4)
+        assert torch.allclose(got, torch.full_like(got, alpha * l1 + (1 - alpha) * float(s)), atol=1e-6)
+
+
+def test_lvw_hand_computed_and_normalised():
+    img = torch.zeros(1, 3, 9, 9)
+    img[:, :, 4, 4] = 1.0  # one bright pixel: variance inside 3x3 windows around it
+    w = local_variation_weight(img, kernel=3)
+    assert w.shape == (1, 1, 9, 9)
+    assert float(w.max()) == pytest.approx(1.0) and float(w.min()) == pytest.approx(0.0)
+    # a 3x3 window holding the pixel: E[x^2] - E[x]^2 = 1/9 - 1/81 everywhere it is covered
+    assert torch.all(w[0, 0, 3:6, 3:6] == 1.0) and w[0, 0, 0, 0] == 0.0
+
+
+def test_lvw_batch_normalisation_uses_one_range():
+    img = torch.rand(2, 3, 16, 16)
+    img[1] *= 0.1  # a low-contrast image
+    per_image = local_variation_weight(img, kernel=5, normalize="image")
+    batch = local_variation_weight(img, kernel=5, normalize="batch")
+    assert float(per_image[1].max()) == pytest.approx(1.0)
+    assert float(batch[1].max()) < 0.1 and float(batch.max()) == pytest.approx(1.0)
+
+
+def test_correlation_loss_hand_computed():
+    depth = torch.tensor([1.0, 2.0, 3.0, 4.0]).view(1, 1, 2, 2)
+    assert float(correlation_loss(depth, depth * 3 + 1)) == pytest.approx(0.0, abs=1e-6)
+    assert float(correlation_loss(depth, -depth)) == pytest.approx(2.0, abs=1e-6)
+    prior = torch.tensor([1.0, 3.0, 2.0, 4.0]).view(1, 1, 2, 2)
+    r = np.corrcoef([1, 2, 3, 4], [1, 3, 2, 4])[0, 1]
+    assert float(correlation_loss(depth, prior)) == pytest.approx(1 - r, abs=1e-6)
+
+
+def test_correlation_loss_image_vs_batch_reduction():
+    a = torch.tensor([1.0, 2.0, 3.0, 4.0]).view(1, 1, 2, 2)
+    depth = torch.cat([a, a + 10])
+    prior = torch.cat([a, -a + 20])  # per image: r = 1 and r = -1
+    assert float(correlation_loss(depth, prior, "image")) == pytest.approx(1.0, abs=1e-6)
+    flat_r = np.corrcoef(depth.flatten().numpy(), prior.flatten().numpy())[0, 1]
+    assert float(correlation_loss(depth, prior, "batch")) == pytest.approx(1 - flat_r, abs=1e-6)
+
+
+def test_ulap_prior_numpy_and_torch_agree():
+    rgb = np.random.default_rng(0).random((5, 6, 3)).astype(np.float32)
+    u_np = ulap_prior(rgb, channel_axis=-1)
+    u_t = ulap_prior(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0]
+    assert np.allclose(u_np, np.maximum(rgb[..., 2], rgb[..., 1]) - rgb[..., 0])
+    assert np.allclose(u_t.numpy(), u_np)
+
+
+def test_smoothness_zero_for_constant_disparity():
+    assert float(smoothness_loss(torch.full((1, 1, 4, 4), 0.3), torch.rand(1, 3, 4, 4))) == pytest.approx(0.0)
+
+
+def test_automask_picks_identity_when_warp_is_worse():
+    target = torch.rand(1, 3, 8, 8)
+    sources = target.clone().unsqueeze(0)  # a static scene: identity reprojection is perfect
+    warped = torch.rand(1, 1, 1, 3, 8, 8)
+    disps = [torch.full((1, 1, 8, 8), 0.5)]
+    prior = torch.rand(1, 1, 8, 8)
+    on = self_supervised_loss(warped, sources, target, disps, torch.ones(1, 1, 8, 8), prior, LossWeights())
+    off = self_supervised_loss(warped, sources, target, disps, torch.ones(1, 1, 8, 8), prior,
+                               LossWeights(automask=False))
+    assert float(on["reprojection"]) < 1e-6 < float(off["reprojection"])
+    with_corr = self_supervised_loss(warped, sources, target, disps, torch.rand(1, 1, 8, 8), prior,
+                                     LossWeights(corr=True, corr_weight=0.5))
+    assert float(with_corr["loss"]) == pytest.approx(float(with_corr["reprojection"] + with_corr["smoothness"]
+                                                           + 0.5 * with_corr["corr"]), rel=1e-6)

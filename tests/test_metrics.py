@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from uwdepth.metrics import background_error, depth_metrics, evaluation_background, mean_metrics, pearson
+
+
+def reference_compute_errors(gt, pred):
+    """Monodepth2's compute_errors, written out from its published formulas."""
+    thresh = np.maximum(gt / pred, pred / gt)
+    a1, a2, a3 = [(thresh < 1.25**i).mean() for i in (1, 2, 3)]
+    rmse = np.sqrt(((gt - pred) ** 2).mean())
+    rmse_log = np.sqrt(((np.log(gt) - np.log(pred)) ** 2).mean())
+    abs_rel = np.mean(np.abs(gt - pred) / gt)
+    sq_rel = np.mean(((gt - pred) ** 2) / gt)
+    return dict(abs_rel=abs_rel, sq_rel=sq_rel, rmse=rmse, rmse_log=rmse_log, a1=a1, a2=a2, a3=a3)
+
+
+def reference_eval(gt, pred, lo, hi):
+    """Monodepth2's evaluation of one image: mask, median scaling, clamp, errors."""
+    mask = (gt > lo) & (gt < hi)
+    g, p = gt[mask], pred[mask]
+    p = p * np.median(g) / np.median(p)
+    p[p < lo] = lo
+    p[p > hi] = hi
+    return reference_compute_errors(g, p)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_depth_metrics_match_monodepth2(seed):
+    rng = np.random.default_rng(seed)
+    gt = rng.uniform(0.2, 15, (24, 32))
+    gt[rng.random(gt.shape) < 0.2] = 0  # pixels without ground truth
+    pred = gt * rng.uniform(0.5, 1.8) * np.exp(rng.normal(0, 0.3, gt.shape)) + 0.01
+    got = depth_metrics(gt, pred, 1e-3, 80)
+    ref = reference_eval(gt, pred, 1e-3, 80)
+    for key, value in ref.items():
+        assert got[key] == pytest.approx(value, abs=1e-6), key
+
+
+def test_perfect_prediction_up_to_scale():
+    gt = np.random.default_rng(0).uniform(1, 10, (8, 8))
+    m = depth_metrics(gt, 3.7 * gt)
+    assert m["abs_rel"] == pytest.approx(0, abs=1e-12) and m["a1"] == 1.0
+
+
+def test_background_error_hand_computed():
+    disp = np.arange(12, dtype=np.float64).reshape(3, 4)
+    mask = np.zeros((3, 4), bool)
+    mask[0, :2] = True
+    mask[2, 3] = True
+    assert background_error(disp, mask) == pytest.approx((0 + 1 + 11) / 3)
+    assert np.isnan(background_error(disp, np.zeros_like(mask)))
+
+
+def test_evaluation_background_excludes_dilated_ground_truth():
+    gt = np.zeros((7, 7))
+    gt[3, 3] = 5.0
+    bg = evaluation_background(np.ones((7, 7), bool), gt, dilation=3)
+    assert not bg[2:5, 2:5].any() and bg[0, 0] and bg.sum() == 49 - 9
+
+
+def test_mean_metrics_ignores_nan_and_pearson():
+    assert mean_metrics([{"x": 1.0}, {"x": float("nan")}, {"x": 3.0}])["x"] == 2.0
+    assert pearson([1, 2, 3], [2, 4, 6]) == pytest.approx(1.0)
+    assert np.isnan(pearson([1, 1, 1], [1, 2, 3]))

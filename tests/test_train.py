@@ -1,0 +1,109 @@
+import dataclasses
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from conftest import REPO
+from uwdepth import checkpoint as ckpt
+from uwdepth.cache import Cache
+from uwdepth.config import AugmentConfig, HomomorphicConfig, LossConfig, ModelConfig
+from uwdepth.errors import UwdepthError
+from uwdepth.losses import LossWeights
+from uwdepth.train import Batcher, RunConfig, build_networks, train, training_losses
+
+
+def _run(**kw):
+    base = dict(model=ModelConfig(width=0.25, pose_width=0.25),
+                loss=LossWeights(lvw=True, corr=True, corr_weight=1e-3),
+                augment=AugmentConfig(homomorphic=HomomorphicConfig(enabled=True, variants=2)),
+                steps=6, batch_size=2, checkpoint_every=3, log_every=1, device="cpu")
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def _weights(folder):
+    return torch.load(folder / "encoder.pth", weights_only=True)
+
+
+def test_resume_after_interruption_gives_the_same_weights(tiny_cache, tmp_path):
+    cache = Cache(tiny_cache / "cache")
+    run = _run()
+    train(run, cache, tmp_path / "straight", tmp_path / "ck_straight", progress=False)
+
+    def crash(step, metrics, net):
+        if step == 4:
+            raise KeyboardInterrupt  # killed after the step-3 checkpoint
+    with pytest.raises(KeyboardInterrupt):
+        train(run, cache, tmp_path / "resumed", tmp_path / "ck_resumed", log=crash, progress=False)
+    assert ckpt.load_state(tmp_path / "ck_resumed" / ckpt.STATE_FILE)["step"] == 3
+    summary = train(run, cache, tmp_path / "resumed", tmp_path / "ck_resumed", progress=False)
+    assert summary["resumed_from"] == 3
+    a, b = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
+    assert all(torch.equal(a[k], b[k]) for k in a if isinstance(a[k], torch.Tensor))
+
+
+def test_checkpoint_of_another_config_is_not_resumed(tiny_cache, tmp_path):
+    cache = Cache(tiny_cache / "cache")
+    train(_run(steps=3), cache, tmp_path / "a", tmp_path / "ck", progress=False)
+    summary = train(_run(steps=3, lr=1e-3), cache, tmp_path / "b", tmp_path / "ck", progress=False)
+    assert summary["resumed_from"] == 0
+
+
+def test_non_finite_loss_stops_with_step_and_terms(tiny_cache, tmp_path):
+    cache = Cache(tiny_cache / "cache")
+    run = _run(steps=4, lr=1e30, checkpoint_every=1)  # diverges within a few steps
+    with pytest.raises(UwdepthError, match=r"step \d+: non-finite (loss|gradients) \(reprojection="):
+        train(run, cache, tmp_path / "m", tmp_path / "ck", progress=False)
+    assert (tmp_path / "ck" / ckpt.STATE_FILE).exists()
+
+
+def test_batch_contract_and_flip_mirrors_principal_point(tiny_cache):
+    cache = Cache(tiny_cache / "cache")
+    split = cache.split("train")
+    batcher = Batcher(split, {i: cache.K(i) for i in range(len(cache.scenes))}, (0, -1, 1),
+                      AugmentConfig(flip=True), use_twin=True)
+    b = batcher.batch(0, 4, seed=0)
+    assert b["inputs"].shape == (4, 3, 3, 32, 64) and b["prior"].shape == (4, 1, 32, 64)
+    cx = cache.K(0)[0, 2]
+    for value in b["K"][:, 0, 2].tolist():
+        assert value == pytest.approx(cx, abs=1e-4) or value == pytest.approx(63 - cx, abs=1e-4)
+    again = batcher.batch(0, 4, seed=0)
+    assert torch.equal(b["inputs"], again["inputs"])  # deterministic per (seed, step)
+
+
+def test_paper_configuration_runs_a_step(tiny_cache):
+    cache = Cache(tiny_cache / "cache")
+    model = ModelConfig(encoder="hrnet18", decoder="diffnet", width=1.0, pose_width=1.0)
+    nets = build_networks(model)
+    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(2)}, (0, -1, 1), AugmentConfig())
+    out = training_losses(nets.depth, nets.pose, batcher.batch(0, 1, 0), LossWeights(lvw=True, corr=True),
+                          model, (0, -1, 1))
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"])
+
+
+def test_init_from_refuses_foreign_weights(tmp_path):
+    nets = build_networks(ModelConfig(width=0.25))
+    ckpt.save_weights(tmp_path / "small", nets.depth, nets.pose, {"height": 32, "width": 64})
+    other = build_networks(ModelConfig(width=0.5))
+    with pytest.raises(UwdepthError, match="another shape than this architecture"):
+        ckpt.load_weights(tmp_path / "small", other.depth, other.pose)
+    hr = build_networks(ModelConfig(encoder="hrnet18", width=0.25))
+    with pytest.raises(UwdepthError, match="keys do not match this architecture: .* missing"):
+        ckpt.load_weights(tmp_path / "small", hr.depth, hr.pose)
+    (tmp_path / "small" / "pose.pth").write_bytes(b"garbage")
+    with pytest.raises(UwdepthError, match="pose.pth: not a loadable weights file"):
+        ckpt.load_weights(tmp_path / "small", nets.depth, nets.pose)
+
+
+def test_two_process_gloo_training_keeps_ranks_in_sync(tiny_cache, tmp_path):
+    script = REPO / "tests" / "ddp_worker.py"
+    result = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                             "--master_port", "29517", str(script), str(tiny_cache / "cache"), str(tmp_path)],
+                            capture_output=True, text=True, timeout=240,
+                            env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin", "TQDM_DISABLE": "1",
+                                 "PYTHONPATH": str(REPO / "src")})
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "ranks in sync" in result.stdout
