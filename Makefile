@@ -7,9 +7,9 @@ export PYTHONUNBUFFERED := 1
 # Stage commands call `python`: make it the project environment.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup repro test test-all bench clean
+.PHONY: setup repro test test-all clean
 
-$(BIN)/uwdepth: pyproject.toml
+$(VENV)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	# The pinned CPU-friendly torch first: an unpinned torch pulls a multi-GB CUDA build.
@@ -17,7 +17,7 @@ $(BIN)/uwdepth: pyproject.toml
 	$(BIN)/pip install -q -e '.[test,export]'
 	touch $@
 
-setup: $(BIN)/uwdepth
+setup: $(VENV)/.installed
 
 repro: setup
 	$(BIN)/dvc repro
@@ -27,9 +27,6 @@ test: setup
 
 test-all: setup
 	$(BIN)/python -m pytest -m ''
-
-bench: setup
-	$(BIN)/python -m uwdepth.bench --out reports
 
 clean:
 	rm -rf data/raw data/splits data/cache data/models data/eval dvclive

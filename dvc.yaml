@@ -59,7 +59,6 @@ stages:
           cache: false
       - reports/train/pretrain:
           cache: false
-    metrics:
       - reports/train/pretrain.json:
           cache: false
 
@@ -88,13 +87,12 @@ stages:
         - data/checkpoints/${key}:
             persist: true
             cache: false
+        - reports/train/${key}.json:
+            cache: false
       plots:
         - reports/train/${key}:
             cache: false
             persist: true
-      metrics:
-        - reports/train/${key}.json:
-            cache: false
 
   evaluate_priors:
     cmd: python stages/evaluate.py --priors
@@ -106,7 +104,7 @@ stages:
       - data/cache
     params:
       - eval
-    metrics:
+    outs:
       - reports/eval/priors.json:
           cache: false
 
@@ -125,7 +123,6 @@ stages:
         - train.seeds
       outs:
         - data/eval/${key}
-      metrics:
         - reports/eval/${key}.json:
             cache: false
 

@@ -20,9 +20,16 @@ SSIM_C1, SSIM_C2 = 0.01**2, 0.03**2
 
 
 def _box_filter(x: torch.Tensor, kernel: int) -> torch.Tensor:
-    """Mean over a kernel x kernel window with reflection padding; keeps [B,C,H,W]."""
+    """Mean over a kernel x kernel window with reflection padding; keeps [B,C,H,W].
+
+    Large windows (LVW's 25x25) are pooled as two 1-D passes: 2k instead of k^2
+    additions per pixel, the same mean up to rounding.
+    """
     pad = kernel // 2
-    return F.avg_pool2d(F.pad(x, (pad, pad, pad, pad), mode="reflect"), kernel, stride=1)
+    padded = F.pad(x, (pad, pad, pad, pad), mode="reflect")
+    if kernel <= 3:
+        return F.avg_pool2d(padded, kernel, stride=1)
+    return F.avg_pool2d(F.avg_pool2d(padded, (kernel, 1), stride=1), (1, kernel), stride=1)
 
 
 def ssim_loss(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

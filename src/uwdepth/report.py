@@ -42,7 +42,7 @@ def metrics_table(evals: dict[str, dict]) -> dict[str, dict[str, float]]:
             if "mean" in result}
 
 
-def _round(x: float, digits: int = 4):
+def _round(x: float, digits: int = 6):
     return None if x is None or not math.isfinite(x) else round(float(x), digits)
 
 

@@ -290,6 +290,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     per_rank = max(1, run.batch_size // world)
     terms: dict[str, float] = {}
     window_start, window_frames = time.perf_counter(), 0
+    run_start, run_frames = time.perf_counter(), 0
     fps = float("nan")
     bar = tqdm(range(start, run.steps), initial=start, total=run.steps, desc="train", unit="step",
                mininterval=2, disable=not progress or rank != 0)
@@ -311,6 +312,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         optimizer.step()
         scheduler.step()
         window_frames += per_rank * world
+        run_frames += per_rank * world
         done = step + 1
         if done % run.log_every == 0 or done == run.steps:
             elapsed = time.perf_counter() - window_start
@@ -323,12 +325,16 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         if done % run.checkpoint_every == 0 and done < run.steps:
             save_checkpoint(done)
     bar.close()
+    run_seconds = time.perf_counter() - run_start
     if run.steps > start:
         save_checkpoint(run.steps)
     if rank == 0:
-        info = model_info(run.model, cache.height, cache.width)
+        # The first scene's camera at training resolution: what predict falls back on.
+        info = model_info(run.model, cache.height, cache.width, cache.manifest["intrinsics"][cache.scenes[0]])
         ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
-    return {"steps": run.steps, "resumed_from": resumed_from, "frames_per_s": round(fps, 2) if math.isfinite(fps) else None,
+    mean_fps = run_frames / run_seconds if run_frames and run_seconds > 0 else float("nan")
+    return {"steps": run.steps, "resumed_from": resumed_from, "seconds": round(run_seconds, 1),
+            "frames_per_s": round(mean_fps, 2) if math.isfinite(mean_fps) else None,
             "final": {k: round(v, 6) for k, v in terms.items()}, "world_size": world, "device": str(device)}
 
 

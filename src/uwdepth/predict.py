@@ -1,0 +1,193 @@
+"""Depth for a user's own dives: predictors, metric scale, and the files predict writes."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from uwdepth import checkpoint as ckpt
+from uwdepth import data, priors
+from uwdepth.errors import UwdepthError
+from uwdepth.models import disp_to_depth
+
+MAX_PNG_MM = 65535
+
+
+@dataclass
+class Prediction:
+    """One frame's output at the input's size. depth: [H,W] (network units until scaled);
+    disp: [H,W] scaled disparity (None for priors)."""
+
+    depth: np.ndarray
+    disp: np.ndarray | None
+
+
+class TorchPredictor:
+    """A trained depth network (a uwdepth model folder) on RGB uint8 frames of any size."""
+
+    def __init__(self, folder: Path, device: str = "cpu") -> None:
+        self.net, self.info = ckpt.load_depth_model(Path(folder))
+        self.device = device
+        self.net.to(device)
+
+    def disparity(self, batch: np.ndarray) -> np.ndarray:
+        """batch: [B,h,w,3] uint8 at the model's size. Returns raw sigmoid disparity [B,h,w]."""
+        x = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2).float().div(255).to(self.device)
+        with torch.no_grad():
+            return self.net(x)[("disp", 0)][:, 0].float().cpu().numpy()
+
+    def __call__(self, rgb: np.ndarray) -> Prediction:
+        h, w = self.info["height"], self.info["width"]
+        small = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+        scaled, _ = disp_to_depth(self.disparity(small[None])[0], self.info["min_depth"], self.info["max_depth"])
+        disp = cv2.resize(scaled.astype(np.float32), (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
+        return Prediction(depth=1.0 / disp, disp=disp)
+
+
+class OnnxPredictor(TorchPredictor):
+    """The exported ONNX depth network run by ONNX Runtime (same pre- and post-processing)."""
+
+    def __init__(self, folder: Path, onnx_path: Path) -> None:
+        import onnxruntime as ort
+
+        self.info = ckpt.read_model_info(folder)
+        if not Path(onnx_path).exists():
+            raise UwdepthError(f"{onnx_path}: no exported model; run `uwdepth export` first")
+        self.session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+        self.input_name = self.session.get_inputs()[0].name
+        shape = self.session.get_inputs()[0].shape
+        self.info = {**self.info, "height": shape[2], "width": shape[3]}
+
+    def disparity(self, batch: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(batch.transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+        return np.concatenate([self.session.run(None, {self.input_name: x[i:i + 1]})[0][:, 0] for i in range(len(x))])
+
+
+class PriorPredictor:
+    """A non-learned baseline (ulap, mip, udcp) behind the same interface."""
+
+    def __init__(self, name: str) -> None:
+        if name not in priors.PRIORS:
+            raise UwdepthError(f"unknown prior {name!r} (have: {', '.join(priors.PRIORS)})")
+        self.fn = priors.PRIORS[name]
+
+    def __call__(self, rgb: np.ndarray) -> Prediction:
+        return Prediction(depth=self.fn(rgb.astype(np.float32) / 255.0), disp=None)
+
+
+def resolve_model(name_or_path: str, models_dir: Path = Path("data/models")):
+    """--model: a prior name, an ablation of the pipeline (data/models/<name>/s<seed>), or a folder."""
+    if name_or_path in priors.PRIORS:
+        return PriorPredictor(name_or_path)
+    path = Path(name_or_path)
+    if not (path / ckpt.MODEL_INFO).exists():
+        runs = sorted((models_dir / name_or_path).glob("s*")) if (models_dir / name_or_path).is_dir() else []
+        if not runs:
+            raise UwdepthError(f"{name_or_path}: neither a model folder nor a trained ablation in {models_dir} "
+                               "(run `dvc repro` first)")
+        path = runs[0]
+    return TorchPredictor(path)
+
+
+# ---------------------------------------------------------------- scale
+def scale_from_ground_truth(depth: np.ndarray, gt: np.ndarray) -> float:
+    """Median ratio gt / pred over valid ground truth (the evaluation's median scaling)."""
+    valid = gt > 0
+    if not valid.any():
+        raise UwdepthError("ground truth has no valid pixels for median scaling")
+    return float(np.median(gt[valid]) / np.median(depth[valid]))
+
+
+def read_range_csv(path: Path) -> dict[str, tuple[float, int | None, int | None, int]]:
+    """Per-frame reference ranges: columns frame, range_m and optional u, v, radius (pixels).
+
+    Returns frame -> (range_m, u, v, radius); u, v None means the image centre."""
+    try:
+        with open(path, newline="") as handle:
+            rows = list(csv.DictReader(handle))
+    except OSError as err:
+        raise UwdepthError(f"{path}: cannot read range file ({err.strerror})") from None
+    if not rows or not {"frame", "range_m"} <= set(rows[0]):
+        raise UwdepthError(f"{path}: expected a CSV with columns frame, range_m (and optional u, v, radius)")
+    out = {}
+    for k, row in enumerate(rows, start=2):
+        try:
+            rng = float(row["range_m"])
+            u = int(row["u"]) if row.get("u") not in (None, "") else None
+            v = int(row["v"]) if row.get("v") not in (None, "") else None
+            radius = int(row["radius"]) if row.get("radius") not in (None, "") else 2
+        except ValueError:
+            raise UwdepthError(f"{path}: line {k}: range_m, u, v and radius must be numbers") from None
+        if not np.isfinite(rng) or rng <= 0:
+            raise UwdepthError(f"{path}: line {k}: range_m must be positive, got {row['range_m']}")
+        out[Path(row["frame"]).stem] = (rng, u, v, radius)
+    return out
+
+
+def scale_from_range(depth: np.ndarray, range_m: float, u: int | None, v: int | None, radius: int = 2) -> float:
+    """Scale that makes the median predicted depth in a (2r+1)^2 window at (u, v) equal range_m."""
+    h, w = depth.shape
+    u = w // 2 if u is None else u
+    v = h // 2 if v is None else v
+    if not (0 <= u < w and 0 <= v < h):
+        raise UwdepthError(f"range pixel ({u}, {v}) is outside the {w}x{h} frame")
+    window = depth[max(0, v - radius):v + radius + 1, max(0, u - radius):u + radius + 1]
+    return float(range_m / np.median(window))
+
+
+# ---------------------------------------------------------------- outputs
+def depth_png_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Depth in metres to 16-bit millimetres (0 = invalid, saturates at 65.535 m). Returns uint16."""
+    mm = np.where(np.isfinite(depth_m) & (depth_m > 0), np.round(depth_m * 1000.0), 0)
+    return np.clip(mm, 0, MAX_PNG_MM).astype(np.uint16)
+
+
+def backproject_points(depth: np.ndarray, K: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Camera-frame points [N,3] of the kept pixels. depth: [H,W] metres; K: [3,3]; keep: [H,W] bool."""
+    v, u = np.nonzero(keep)
+    z = depth[v, u]
+    x = (u - K[0, 2]) / K[0, 0] * z
+    y = (v - K[1, 2]) / K[1, 1] * z
+    return np.stack([x, y, z], axis=1)
+
+
+def write_ply(path: Path, points: np.ndarray, colours: np.ndarray) -> None:
+    """Binary little-endian PLY with float xyz and uchar rgb. points: [N,3]; colours: [N,3] uint8."""
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              f"element vertex {len(points)}\n"
+              "property float x\nproperty float y\nproperty float z\n"
+              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+    record = np.zeros(len(points), dtype=[("xyz", "<f4", 3), ("rgb", "u1", 3)])
+    record["xyz"] = points
+    record["rgb"] = colours
+    path.write_bytes(header.encode() + record.tobytes())
+
+
+def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read back a PLY written by :func:`write_ply`. Returns (points [N,3], colours [N,3])."""
+    blob = path.read_bytes()
+    end = blob.index(b"end_header\n") + len(b"end_header\n")
+    count = int(next(line for line in blob[:end].decode().splitlines() if line.startswith("element vertex")).split()[2])
+    record = np.frombuffer(blob[end:], dtype=[("xyz", "<f4", 3), ("rgb", "u1", 3)], count=count)
+    return record["xyz"].copy(), record["rgb"].copy()
+
+
+def intrinsics_for_input(info: dict, intrinsics_file: Path | None, width: int, height: int) -> data.Intrinsics | None:
+    """Intrinsics of the input frames: the YAML when given, else the model's training camera rescaled."""
+    if intrinsics_file is not None:
+        base = data.read_intrinsics(intrinsics_file)
+    elif info.get("intrinsics"):
+        base = data.intrinsics_from_dict(info["intrinsics"], "model.json")
+    else:
+        return None
+    return base.scaled(width, height)
+
+
+def write_json(path: Path, content) -> None:
+    path.write_text(json.dumps(content, indent=2))

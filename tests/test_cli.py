@@ -1,0 +1,126 @@
+"""uwdepth predict / evaluate / export on generated footage and a tiny trained model."""
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import write_flsea_scene
+from uwdepth import cli, data, predict
+from uwdepth.cache import Cache
+from uwdepth.config import AugmentConfig, ModelConfig
+from uwdepth.losses import LossWeights
+from uwdepth.metrics import depth_metrics
+from uwdepth.priors import ulap_depth
+from uwdepth.train import RunConfig, train
+
+
+@pytest.fixture(scope="module")
+def model_dir(tiny_cache, tmp_path_factory):
+    out = tmp_path_factory.mktemp("model")
+    run = RunConfig(model=ModelConfig(width=0.25, pose_width=0.25), loss=LossWeights(), augment=AugmentConfig(),
+                    steps=2, batch_size=2, device="cpu")
+    train(run, Cache(tiny_cache / "cache"), out / "s0", out / "ck", progress=False)
+    return out / "s0"
+
+
+def _frames_folder(tmp_path, n=3, size=(80, 50)):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for k in range(n):
+        cv2.imwrite(str(folder / f"f{k:03d}.png"), rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8))
+    return folder
+
+
+def test_predict_folder_png_units_match_the_network(model_dir, tmp_path):
+    frames = _frames_folder(tmp_path)
+    out = tmp_path / "out"
+    assert cli.main(["predict", str(frames), "--model", str(model_dir), "--out", str(out), "--npy",
+                     "--scale", "fixed", "2.5"]) == 0
+    network = predict.TorchPredictor(model_dir)
+    rgb = data.read_rgb(frames / "f001.png")
+    expected_m = network(rgb).depth * 2.5
+    png = cv2.imread(str(out / "depth" / "f001.png"), cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16 and png.shape == rgb.shape[:2]
+    assert np.abs(png / 1000.0 - expected_m).max() <= 0.0005 + 1e-6  # rounding to the millimetre
+    assert np.allclose(np.load(out / "npy" / "f001.npy"), expected_m, rtol=1e-5)
+    scale = json.loads((out / "scale.json").read_text())
+    assert scale["mode"] == "fixed" and scale["frames"]["f002"]["scale"] == 2.5
+    assert (out / "contact_sheet.png").exists() and len(list((out / "preview").iterdir())) == 3
+
+
+def test_predict_video_with_range_scale_and_pointcloud(model_dir, tmp_path):
+    video = tmp_path / "dive.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 32))
+    for k in range(4):
+        writer.write(np.random.default_rng(k).integers(0, 255, (32, 64, 3), dtype=np.uint8))
+    writer.release()
+    ranges = tmp_path / "ranges.csv"
+    with open(ranges, "w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow(["frame", "range_m", "u", "v"])
+        for k in range(4):
+            w.writerow([f"{k:08d}", 3.0, 10, 12])
+    cam = tmp_path / "cam.yaml"
+    cam.write_text("width: 64\nheight: 32\nfx: 40\nfy: 40\ncx: 31.5\ncy: 15.5\n")
+    out = tmp_path / "out"
+    assert cli.main(["predict", str(video), "--model", str(model_dir), "--out", str(out), "--npy",
+                     "--scale", "range", str(ranges), "--pointcloud", "--intrinsics", str(cam),
+                     "--max-range", "1000"]) == 0
+    depth = np.load(out / "npy" / "00000002.npy")
+    assert np.median(depth[10:15, 8:13]) == pytest.approx(3.0, rel=1e-5)  # scaled to the reference range
+    points, colours = predict.read_ply(out / "ply" / "00000002.ply")
+    assert len(points) == 64 * 32
+    v, u = 7, 20  # back-project one pixel by hand
+    k = v * 64 + u
+    z = depth[v, u]
+    assert points[k] == pytest.approx([(u - 31.5) / 40 * z, (v - 15.5) / 40 * z, z], rel=1e-5)
+
+
+def test_median_gt_scale(model_dir, tmp_path):
+    frames = _frames_folder(tmp_path, n=1)
+    gt_dir = tmp_path / "gt"
+    gt_dir.mkdir()
+    gt = np.full((50, 80), 4.0, np.float32)
+    cv2.imwrite(str(gt_dir / "f000_SeaErra_abs_depth.tif"), gt)
+    out = tmp_path / "out"
+    cli.main(["predict", str(frames), "--model", str(model_dir), "--out", str(out), "--npy",
+              "--scale", "median-gt", str(gt_dir)])
+    assert np.median(np.load(out / "npy" / "f000.npy")) == pytest.approx(4.0, rel=1e-4)
+
+
+def test_evaluate_flsea_folder_against_hand_computed_metrics(tmp_path):
+    root = tmp_path / "FLSea"
+    folder = write_flsea_scene(root, "tiny_canyon", frames=3, size=(121, 76))
+    out = tmp_path / "eval"
+    assert cli.main(["evaluate", "--model", "ulap", "--data", str(root), "--out", str(out)]) == 0
+    result = json.loads((out / "metrics.json").read_text())
+    rows = []
+    for image in sorted((folder / "imgs").iterdir()):
+        rgb = data.read_rgb(image).astype(np.float32) / 255
+        gt = data.read_depth(folder / "depth" / f"{image.stem}_SeaErra_abs_depth.tif")
+        rows.append(depth_metrics(gt, ulap_depth(rgb)))
+    assert result["overall"]["abs_rel"] == pytest.approx(np.mean([r["abs_rel"] for r in rows]), rel=1e-9)
+    assert result["overall"]["rmse"] == pytest.approx(np.mean([r["rmse"] for r in rows]), rel=1e-9)
+    assert "| tiny_canyon |" in (out / "metrics.md").read_text()
+
+
+def test_export_round_trip_and_onnx_predict(model_dir, tmp_path):
+    out = tmp_path / "export"
+    assert cli.main(["export", "--model", str(model_dir), "--out", str(out)]) == 0
+    report = json.loads((out / "export.json").read_text())
+    assert report["onnx_max_abs_diff"] < 1e-4 and report["torchscript_max_abs_diff"] < 1e-4
+    frames = _frames_folder(tmp_path, n=1)
+    cli.main(["predict", str(frames), "--model", str(model_dir), "--out", str(tmp_path / "torch"), "--npy"])
+    cli.main(["predict", str(frames), "--model", str(model_dir), "--out", str(tmp_path / "onnx"), "--npy",
+              "--engine", "onnx", "--onnx", str(out / "depth.onnx")])
+    a, b = (np.load(tmp_path / e / "npy" / "f000.npy") for e in ("torch", "onnx"))
+    assert np.allclose(a, b, rtol=1e-3)
+
+
+def test_predict_refuses_unknown_model(tmp_path):
+    with pytest.raises(Exception, match="neither a model folder nor a trained ablation"):
+        cli.main(["predict", str(tmp_path), "--model", "nope", "--out", str(tmp_path / "o")])
