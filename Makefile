@@ -23,10 +23,10 @@ repro: setup
 	$(BIN)/dvc repro
 
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -q
 
 test-all: setup
-	$(BIN)/python -m pytest -m ''
+	$(BIN)/python -m pytest -q -m "slow or not slow"
 
 clean:
 	rm -rf data/raw data/splits data/cache data/models data/eval dvclive

@@ -50,3 +50,59 @@ def tiny_cache(tmp_path_factory):
     split = data.split_scenes(scenes, test_frames=2, val_frames=1, train_only=[])
     cache.build_cache(scenes, split, root / "cache", 64, 32, HomomorphicConfig(variants=2), progress=False)
     return root
+
+
+TINY_PARAMS = {
+    "data": {"val_frames": 1, "synthetic": {"scenes": 2, "frames": 10, "width": 96, "height": 60}},
+    "preprocess": {"width": 64, "height": 32},
+    "train": {"steps": 2, "batch_size": 2, "log_every": 1, "checkpoint_every": 1},
+    "pretrain": {"steps": 2},
+    "augment": {"homomorphic": {"variants": 1}},
+    "eval": {"test_frames": 3},
+    "report": {"preview_frames": 2, "max_frame_gap": 2},
+}
+
+
+def merge(base: dict, override: dict) -> dict:
+    for key, value in override.items():
+        base[key] = merge(base.get(key, {}), value) if isinstance(value, dict) else value
+    return base
+
+
+def run_cmd(args, cwd, timeout=900, check=True, env_extra=None):
+    import subprocess
+    import sys
+
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "TQDM_DISABLE": "1",
+           "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}", **(env_extra or {})}
+    result = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+    if check:
+        assert result.returncode == 0, f"{args}: {result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    return result.stdout
+
+
+def make_project(root: Path, overrides: dict | None = None) -> tuple[Path, dict]:
+    """A copy of the project (code, dvc.yaml, tiny params) as a fresh git + DVC repository."""
+    import shutil
+
+    import yaml
+
+    work = root / "project"
+    work.mkdir()
+    for item in ("dvc.yaml", "stages", "src", ".dvcignore", ".gitignore", "data/.gitignore"):
+        source, target = REPO / item, work / item
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if source.is_dir():
+            shutil.copytree(source, target, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+        else:
+            shutil.copy2(source, target)
+    params = merge(merge(yaml.safe_load((REPO / "params.yaml").read_text()), TINY_PARAMS), overrides or {})
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    run_cmd(["git", "init", "-q"], work)
+    run_cmd(["git", "config", "user.email", "ci@example.com"], work)
+    run_cmd(["git", "config", "user.name", "ci"], work)
+    run_cmd(["dvc", "init", "-q"], work)
+    run_cmd(["dvc", "config", "core.analytics", "false"], work)
+    run_cmd(["git", "add", "-A"], work)
+    run_cmd(["git", "commit", "-qm", "tiny project"], work)
+    return work, params

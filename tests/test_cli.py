@@ -124,3 +124,18 @@ def test_export_round_trip_and_onnx_predict(model_dir, tmp_path):
 def test_predict_refuses_unknown_model(tmp_path):
     with pytest.raises(Exception, match="neither a model folder nor a trained ablation"):
         cli.main(["predict", str(tmp_path), "--model", "nope", "--out", str(tmp_path / "o")])
+
+
+def test_sweep_points_from_exp_show_json(tmp_path):
+    from uwdepth.sweep import sweep_points, write_sweep
+
+    def exp(alpha, abs_rel):
+        return {"rev": "abc1234", "name": f"exp-{alpha}", "data": {
+            "params": {"params.yaml": {"data": {"ablations": {"full": {"alpha": alpha}}}}},
+            "metrics": {"reports/metrics.json": {"data": {"full": {"abs_rel": abs_rel, "sq_rel": 1.0, "rmse": 2.0,
+                                                                   "rmse_log": 0.3, "a1": 0.7, "bg_error": 1.0}}}}}}
+    shown = [{**exp(0.1, 0.2), "experiments": [{"revs": [exp(0.05, 0.25)]}, {"revs": [exp(0.3, 0.22)]}]}]
+    points = sweep_points(shown, "ablations.full.alpha", "full")
+    assert [p["value"] for p in points] == [0.05, 0.1, 0.3]
+    write_sweep(points, "ablations.full.alpha", tmp_path)
+    assert (tmp_path / "alpha_sweep.png").exists() and "| 0.05 | 0.25 |" in (tmp_path / "alpha_sweep.md").read_text()

@@ -17,22 +17,29 @@ import torch
 LOG_EPS = 1.0 / 255.0  # keeps log() finite on black pixels
 
 
-@functools.lru_cache(maxsize=64)
-def butterworth_highpass(height: int, width: int, cutoff: float, order: int = 2) -> np.ndarray:
+@functools.lru_cache(maxsize=16)
+def _frequency_distance(height: int, width: int) -> np.ndarray:
+    """Distance of each rfft2 bin to the centre of the shifted spectrum. Returns [H, W//2+1]."""
+    fy = np.fft.fftfreq(height) * height
+    fx = np.fft.rfftfreq(width) * width
+    dist = np.sqrt(fy[:, None] ** 2 + fx[None, :] ** 2)
+    dist.setflags(write=False)
+    return dist
+
+
+def butterworth_highpass(height: int, width: int, cutoff, order: int = 2) -> np.ndarray:
     """H = 1 / (1 + (F0 / F)^(2n)) on the half spectrum of ``np.fft.rfft2``.
 
     F is the distance (in frequency-index units) to the centre of the shifted
     spectrum. The DC term is kept at 1: the paper's formula is undefined there, and
     keeping it preserves the frame's mean log-luminance (its exposure).
-    Returns [H, W//2+1] float64, cached per size and cutoff.
+    cutoff: a number, or [N] for N filters at once. Returns [H, W//2+1] or [N, H, W//2+1].
     """
-    fy = np.fft.fftfreq(height) * height
-    fx = np.fft.rfftfreq(width) * width
-    dist = np.sqrt(fy[:, None] ** 2 + fx[None, :] ** 2)
+    cutoff = np.asarray(cutoff, dtype=np.float64)
+    dist = _frequency_distance(height, width)
     with np.errstate(divide="ignore"):
-        gain = 1.0 / (1.0 + (cutoff / dist) ** (2 * order))
-    gain[0, 0] = 1.0
-    gain.setflags(write=False)
+        gain = 1.0 / (1.0 + (cutoff[..., None, None] / dist) ** (2 * order))
+    gain[..., 0, 0] = 1.0
     return gain
 
 
@@ -44,30 +51,36 @@ def homomorphic_filter(rgb_uint8: np.ndarray, cutoff: float, order: int = 2, var
     exp; variant "authors": YCrCb, log1p, emphasis filter 0.5 + 1.5 * high-pass, expm1
     (the authors' public code). Returns [H,W,3] uint8.
     """
-    if cutoff <= 0:
-        return rgb_uint8.copy()
-    h, w = rgb_uint8.shape[:2]
-    highpass = butterworth_highpass(h, w, float(cutoff), order)
+    return homomorphic_filter_batch(rgb_uint8[None], np.array([cutoff]), order, variant)[0]
+
+
+def homomorphic_filter_batch(frames: np.ndarray, cutoffs: np.ndarray, order: int = 2,
+                             variant: str = "paper") -> np.ndarray:
+    """:func:`homomorphic_filter` for N frames at once: one colour conversion and one FFT
+    over the stack. frames: [N,H,W,3] uint8; cutoffs: [N]. Returns [N,H,W,3] uint8."""
+    if variant not in ("paper", "authors"):
+        raise ValueError(f"variant must be 'paper' or 'authors', got {variant!r}")
+    n, h, w, _ = frames.shape
+    cutoffs = np.asarray(cutoffs, dtype=np.float64)
+    to_space, from_space = ((cv2.COLOR_RGB2YUV, cv2.COLOR_YUV2RGB) if variant == "paper"
+                            else (cv2.COLOR_RGB2YCrCb, cv2.COLOR_YCrCb2RGB))
+    # Colour conversion is per pixel, so the stack converts as one tall image.
+    converted = cv2.cvtColor(np.ascontiguousarray(frames).reshape(n * h, w, 3), to_space).astype(np.float32)
+    converted = converted.reshape(n, h, w, 3)
+    luma = converted[..., 0].astype(np.float64)
+    highpass = butterworth_highpass(h, w, cutoffs, order)
     if variant == "paper":
-        yuv = cv2.cvtColor(rgb_uint8, cv2.COLOR_RGB2YUV).astype(np.float32)
-        log_y = np.log(yuv[..., 0] / 255.0 + LOG_EPS)
+        log_y = np.log(luma / 255.0 + LOG_EPS)
         filtered = np.fft.irfft2(np.fft.rfft2(log_y) * highpass, s=(h, w))
-        yuv[..., 0] = np.clip((np.exp(filtered) - LOG_EPS) * 255.0, 0, 255)
-        return cv2.cvtColor(np.round(yuv).astype(np.uint8), cv2.COLOR_YUV2RGB)
-    if variant == "authors":
-        ycrcb = cv2.cvtColor(rgb_uint8, cv2.COLOR_RGB2YCrCb).astype(np.float32)
-        log_y = np.log1p(ycrcb[..., 0])
-        filtered = np.fft.irfft2(np.fft.rfft2(log_y) * (0.5 + 1.5 * _without_dc_exemption(highpass)), s=(h, w))
-        ycrcb[..., 0] = np.clip(np.expm1(filtered), 0, 255)
-        return cv2.cvtColor(np.round(ycrcb).astype(np.uint8), cv2.COLOR_YCrCb2RGB)
-    raise ValueError(f"variant must be 'paper' or 'authors', got {variant!r}")
-
-
-def _without_dc_exemption(highpass: np.ndarray) -> np.ndarray:
-    # The authors' emphasis filter keeps only half of the DC term (0.5 + 1.5 * 0).
-    out = highpass.copy()
-    out[0, 0] = 0.0
-    return out
+        out_y = (np.exp(filtered) - LOG_EPS) * 255.0
+    else:
+        highpass[..., 0, 0] = 0.0  # the authors' emphasis filter keeps only half the DC term (0.5 + 1.5 * 0)
+        filtered = np.fft.irfft2(np.fft.rfft2(np.log1p(luma)) * (0.5 + 1.5 * highpass), s=(h, w))
+        out_y = np.expm1(filtered)
+    converted[..., 0] = np.clip(out_y, 0, 255)
+    result = cv2.cvtColor(np.round(converted).astype(np.uint8).reshape(n * h, w, 3), from_space).reshape(n, h, w, 3)
+    result[cutoffs <= 0] = frames[cutoffs <= 0]  # F0 = 0 is the original image, bit for bit
+    return result
 
 
 def draw_cutoffs(rng: np.random.Generator, count: int, variant: str, cutoff_range: tuple[float, float]) -> np.ndarray:

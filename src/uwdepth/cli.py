@@ -32,7 +32,7 @@ def _frames(source: Path, every: int):
 
 
 def cmd_predict(args) -> int:
-    model = (predict.OnnxPredictor(_find_folder(args.model), args.onnx) if args.engine == "onnx"
+    model = (predict.OnnxPredictor(predict.model_folder(args.model), args.onnx) if args.engine == "onnx"
              else predict.resolve_model(args.model))
     if isinstance(model, predict.PriorPredictor):
         raise UwdepthError("predict needs a trained network (--model <ablation> or a model folder), not a prior")
@@ -78,16 +78,6 @@ def cmd_predict(args) -> int:
     _contact_sheet(previews, vmax, out / "contact_sheet.png")
     print(f"predict: {count} frames to {out} ({count / (time.perf_counter() - started):.1f} frames/s)")
     return 0
-
-
-def _find_folder(name: str) -> Path:
-    path = Path(name)
-    if (path / "model.json").exists():
-        return path
-    runs = sorted((Path("data/models") / name).glob("s*"))
-    if not runs:
-        raise UwdepthError(f"{name}: no such model")
-    return runs[0]
 
 
 def _scale(args, name: str, depth: np.ndarray, ranges) -> tuple[float, str]:
@@ -175,8 +165,16 @@ def _metrics_markdown(result: dict) -> str:
 def cmd_export(args) -> int:
     from uwdepth.export import export_model
 
-    report = export_model(_find_folder(args.model), Path(args.out), args.height, args.width)
+    report = export_model(predict.model_folder(args.model), Path(args.out), args.height, args.width)
     print("export: " + ", ".join(f"{k}={v}" for k, v in report.items()))
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from uwdepth.sweep import run
+
+    points = run(args.param, args.ablation, Path(args.out))
+    print(f"sweep: {len(points)} experiments -> {args.out}/alpha_sweep.png, alpha_sweep.md")
     return 0
 
 
@@ -216,6 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--height", type=int, default=None)
     x.add_argument("--width", type=int, default=None)
     x.set_defaults(func=cmd_export)
+
+    w = sub.add_parser("sweep", help="table and figure from finished `dvc exp` runs of a param sweep")
+    w.add_argument("--param", default="ablations.full.alpha")
+    w.add_argument("--ablation", default="full")
+    w.add_argument("--out", default="reports")
+    w.set_defaults(func=cmd_sweep)
     return parser
 
 

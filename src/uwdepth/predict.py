@@ -81,18 +81,23 @@ class PriorPredictor:
         return Prediction(depth=self.fn(rgb.astype(np.float32) / 255.0), disp=None)
 
 
+def model_folder(name_or_path: str, models_dir: Path = Path("data/models")) -> Path:
+    """A model folder, or the first seed of an ablation trained by the pipeline (data/models/<name>/s<seed>)."""
+    path = Path(name_or_path)
+    if (path / ckpt.MODEL_INFO).exists():
+        return path
+    runs = sorted((models_dir / name_or_path).glob("s*")) if (models_dir / name_or_path).is_dir() else []
+    if not runs:
+        raise UwdepthError(f"{name_or_path}: neither a model folder nor a trained ablation in {models_dir} "
+                           "(run `dvc repro` first)")
+    return runs[0]
+
+
 def resolve_model(name_or_path: str, models_dir: Path = Path("data/models")):
-    """--model: a prior name, an ablation of the pipeline (data/models/<name>/s<seed>), or a folder."""
+    """--model: a prior name (ulap, mip, udcp), an ablation of the pipeline, or a model folder."""
     if name_or_path in priors.PRIORS:
         return PriorPredictor(name_or_path)
-    path = Path(name_or_path)
-    if not (path / ckpt.MODEL_INFO).exists():
-        runs = sorted((models_dir / name_or_path).glob("s*")) if (models_dir / name_or_path).is_dir() else []
-        if not runs:
-            raise UwdepthError(f"{name_or_path}: neither a model folder nor a trained ablation in {models_dir} "
-                               "(run `dvc repro` first)")
-        path = runs[0]
-    return TorchPredictor(path)
+    return TorchPredictor(model_folder(name_or_path, models_dir))
 
 
 # ---------------------------------------------------------------- scale
@@ -122,7 +127,7 @@ def read_range_csv(path: Path) -> dict[str, tuple[float, int | None, int | None,
             u = int(row["u"]) if row.get("u") not in (None, "") else None
             v = int(row["v"]) if row.get("v") not in (None, "") else None
             radius = int(row["radius"]) if row.get("radius") not in (None, "") else 2
-        except ValueError:
+        except (TypeError, ValueError):  # TypeError: a short row leaves a column None
             raise UwdepthError(f"{path}: line {k}: range_m, u, v and radius must be numbers") from None
         if not np.isfinite(rng) or rng <= 0:
             raise UwdepthError(f"{path}: line {k}: range_m must be positive, got {row['range_m']}")

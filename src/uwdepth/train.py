@@ -159,20 +159,21 @@ class Batcher:
 
 # ---------------------------------------------------------------- the step
 def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tuple[int, ...]) -> list[torch.Tensor]:
-    """Target-to-source transforms for every source, from one batched pose-net call.
+    """Target-to-source transforms for every source.
 
     inputs: [B,F,3,H,W] with frame 0 the target. Returns F-1 tensors [B,4,4].
     Pairs are ordered in time (earlier frame first) and the result inverted for
-    earlier sources, as Monodepth2 does.
+    earlier sources, as Monodepth2 does. One pose-net call per source, not one
+    batched call: batch normalisation would otherwise pool statistics across
+    sources and change the result.
     """
-    b = inputs.shape[0]
     target = inputs[:, 0]
-    pairs = [torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
-             for j, fid in enumerate(frame_ids[1:], start=1)]
-    axis_angle, translation = pose_net(torch.cat(pairs, 0))
-    axis_angle, translation = axis_angle.float(), translation.float()
-    return [pose_from_parameters(axis_angle[j * b:(j + 1) * b], translation[j * b:(j + 1) * b], invert=fid < 0)
-            for j, fid in enumerate(frame_ids[1:])]
+    poses = []
+    for j, fid in enumerate(frame_ids[1:], start=1):
+        pair = torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
+        axis_angle, translation = pose_net(pair)
+        poses.append(pose_from_parameters(axis_angle.float(), translation.float(), invert=fid < 0))
+    return poses
 
 
 def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, weights: LossWeights,

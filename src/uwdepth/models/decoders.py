@@ -113,6 +113,14 @@ def check_scales(scales: Iterable[int]) -> List[int]:
     return scale_list
 
 
+def decoder_layout(num_ch_enc: Sequence[int], scales: Iterable[int], width: float):
+    """Validated (encoder channels, output scales, decoder channels) shared by both decoders."""
+    channels = [int(c) for c in num_ch_enc]
+    if len(channels) != 5:
+        raise ValueError(f"num_ch_enc must list 5 channel counts, got {channels}")
+    return channels, check_scales(scales), decoder_channels(width)
+
+
 def check_features(features: Sequence[torch.Tensor], num_ch_enc: Sequence[int]) -> None:
     """Fail early with a readable message if the pyramid does not match."""
     if len(features) != 5:
@@ -145,11 +153,7 @@ class Monodepth2Decoder(nn.Module):
 
     def __init__(self, num_ch_enc: Sequence[int], scales: Iterable[int] = range(4), width: float = 1.0) -> None:
         super().__init__()
-        self.num_ch_enc = [int(c) for c in num_ch_enc]
-        if len(self.num_ch_enc) != 5:
-            raise ValueError(f"num_ch_enc must list 5 channel counts, got {self.num_ch_enc}")
-        self.scales = check_scales(scales)
-        self.num_ch_dec = decoder_channels(width)
+        self.num_ch_enc, self.scales, self.num_ch_dec = decoder_layout(num_ch_enc, scales, width)
 
         layers: List[nn.Module] = []
         for level in range(4, -1, -1):
@@ -221,11 +225,7 @@ class DiffNetDecoder(nn.Module):
 
     def __init__(self, num_ch_enc: Sequence[int], scales: Iterable[int] = range(4), width: float = 1.0) -> None:
         super().__init__()
-        self.num_ch_enc = [int(c) for c in num_ch_enc]
-        if len(self.num_ch_enc) != 5:
-            raise ValueError(f"num_ch_enc must list 5 channel counts, got {self.num_ch_enc}")
-        self.scales = check_scales(scales)
-        self.num_ch_dec = decoder_channels(width)
+        self.num_ch_enc, self.scales, self.num_ch_dec = decoder_layout(num_ch_enc, scales, width)
         enc, dec = self.num_ch_enc, self.num_ch_dec
 
         # fusions[k] produces the feature at stride 2^(4-k), i.e. /16, /8, /4, /2.

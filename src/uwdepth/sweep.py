@@ -1,0 +1,78 @@
+"""Turn finished DVC experiments into a sweep table and figure (the paper's Fig. 4 for alpha)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+from uwdepth.errors import UwdepthError
+
+
+def _lookup(tree: dict, dotted: str):
+    for part in dotted.split("."):
+        if not isinstance(tree, dict) or part not in tree:
+            return None
+        tree = tree[part]
+    return tree
+
+
+def sweep_points(exp_show: list, param: str, ablation: str) -> list[dict]:
+    """(param value, metrics of one ablation) per experiment in `dvc exp show --json` output."""
+    points = []
+
+    def visit(node):
+        if isinstance(node, dict):
+            data = node.get("data")
+            if isinstance(data, dict) and "params" in data:
+                params = (data.get("params") or {}).get("params.yaml", {}).get("data", {})
+                metrics = (data.get("metrics") or {}).get("reports/metrics.json", {}).get("data", {})
+                value, row = _lookup(params, param), metrics.get(ablation)
+                if value is not None and row:
+                    points.append({"name": node.get("name") or node.get("rev", "")[:7], "value": value, **row})
+            for child in node.values():
+                visit(child)
+        elif isinstance(node, list):
+            for child in node:
+                visit(child)
+
+    visit(exp_show)
+    unique = {(p["value"], p["abs_rel"]): p for p in points}  # the workspace repeats its baseline
+    return sorted(unique.values(), key=lambda p: p["value"])
+
+
+def write_sweep(points: list[dict], param: str, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    if not points:
+        raise UwdepthError(f"no finished experiment sets {param}; run `dvc exp run --queue -S '{param}=...'` "
+                           "and `dvc queue start` first")
+    frame = pd.DataFrame(points)
+    out.mkdir(parents=True, exist_ok=True)
+    frame.to_csv(out / "alpha_sweep.csv", index=False, float_format="%.5g")
+    fig, axes = plt.subplots(1, 3, figsize=(10, 3))
+    for ax, key in zip(axes, ("abs_rel", "rmse", "bg_error")):
+        ax.plot(frame["value"], frame[key], "o-")
+        ax.set_xlabel(param.split(".")[-1])
+        ax.set_title(key, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "alpha_sweep.png", dpi=110)
+    plt.close(fig)
+    cols = ["value", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "bg_error"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |"
+              for r in points]
+    (out / "alpha_sweep.md").write_text("\n".join(lines) + "\n")
+
+
+def run(param: str, ablation: str, out: Path) -> list[dict]:
+    result = subprocess.run(["dvc", "exp", "show", "--json"], capture_output=True, text=True)
+    if result.returncode:
+        raise UwdepthError(f"dvc exp show failed: {result.stderr.strip().splitlines()[-1] if result.stderr else ''}")
+    points = sweep_points(json.loads(result.stdout), param, ablation)
+    write_sweep(points, param, out)
+    return points
