@@ -7,7 +7,7 @@ export PYTHONUNBUFFERED := 1
 # Stage commands call `python`: make it the project environment.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup repro test test-all clean
+.PHONY: setup repro test test-all bench clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,9 @@ test: setup
 
 test-all: setup
 	$(BIN)/python -m pytest -q -m "slow or not slow"
+
+bench: setup
+	$(BIN)/python -m uwdepth.bench --out reports
 
 clean:
 	rm -rf data/raw data/splits data/cache data/models data/eval dvclive

@@ -1,3 +1,6 @@
+# Training checkpoints (data/checkpoints/<stage>/) are a working folder, not a DVC output: a
+# re-run of a killed stage resumes from them, and experiments in temporary copies do not
+# retrain ablations whose inputs did not change.
 stages:
   download_split:
     cmd: python stages/download_split.py
@@ -33,8 +36,7 @@ stages:
       - augment.homomorphic
       - data.synthetic.seed
     outs:
-      - data/cache:
-          cache: false
+      - data/cache
 
   pretrain:
     cmd: python stages/pretrain.py
@@ -54,9 +56,6 @@ stages:
       - augment.flip
     outs:
       - data/models/pretrain
-      - data/checkpoints/pretrain:
-          persist: true
-          cache: false
       - reports/train/pretrain:
           cache: false
       - reports/train/pretrain.json:
@@ -84,9 +83,6 @@ stages:
         - ablations.${key}
       outs:
         - data/models/${key}
-        - data/checkpoints/${key}:
-            persist: true
-            cache: false
         - reports/train/${key}.json:
             cache: false
       plots:

@@ -579,3 +579,16 @@ def test_fetch_archive_refuses_cache_name_equal_to_target(tmp_path):
     with pytest.raises(UwdepthError, match="would collide with the extraction target"):
         fetch_archive(source.as_uri(), None, tmp_path / "downloads", tmp_path / "downloads" / "flsea")
     assert not (tmp_path / "downloads").exists()
+
+
+def test_fetch_archive_refuses_a_decompression_bomb(tmp_path):
+    archive = tmp_path / "bomb.tar.gz"
+    payload = b"\0" * (4 << 20)  # 4 MiB of zeros compresses to a few KiB
+    with tarfile.open(archive, "w:gz") as tar:
+        info = tarfile.TarInfo("canyons/zeros.bin")
+        info.size = len(payload)
+        tar.addfile(info, io.BytesIO(payload))
+    assert archive.stat().st_size * download_module.EXPANSION_LIMIT < len(payload)
+    with pytest.raises(UwdepthError, match="declared sizes reach"):
+        fetch_archive(archive.as_uri(), None, tmp_path / "cache", tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()

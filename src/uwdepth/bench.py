@@ -59,10 +59,11 @@ def _reference_lvw(img, kernel, normalize):
 
 def _reference_backproject(depth, inv_K):
     b, _, h, w = depth.shape  # the pixel grid is rebuilt on every call
-    ys, xs = torch.meshgrid(torch.arange(h, dtype=depth.dtype), torch.arange(w, dtype=depth.dtype), indexing="ij")
-    pix = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones(h * w)]).unsqueeze(0).repeat(b, 1, 1)
+    kw = {"dtype": depth.dtype, "device": depth.device}
+    ys, xs = torch.meshgrid(torch.arange(h, **kw), torch.arange(w, **kw), indexing="ij")
+    pix = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones(h * w, **kw)]).unsqueeze(0).repeat(b, 1, 1)
     cam = inv_K[:, :3, :3] @ pix * depth.view(b, 1, -1)
-    return torch.cat([cam, torch.ones(b, 1, h * w)], 1)
+    return torch.cat([cam, torch.ones(b, 1, h * w, **kw)], 1)
 
 
 def _reference_project(points, K, T, h, w):
@@ -145,25 +146,38 @@ def _alternate(fns: dict, rounds: int, warmup: int = 2) -> dict[str, float]:
 def bench_training(model: ModelConfig, height: int, width: int, batch_size: int, rounds: int) -> dict:
     weights = LossWeights(lvw=True, corr=True)
     frame_ids = (0, -1, 1)
+    from uwdepth.train import select_device
+
+    device = select_device("auto")
+    bf16 = device.type == "cuda"  # the pipeline's autocast on GPU
     torch.manual_seed(0)
     nets = build_networks(model)
-    batch = _synthetic_batch(batch_size, height, width)
-    noise = torch.randn(2, batch_size, 1, height, width, generator=torch.Generator().manual_seed(1)) * 1e-5
+    nets.depth.to(device)
+    nets.pose.to(device)
+    batch = {k: v.to(device) for k, v in _synthetic_batch(batch_size, height, width).items()}
+    noise = (torch.randn(2, batch_size, 1, height, width, generator=torch.Generator().manual_seed(1)) * 1e-5).to(device)
     params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+
+    def sync():
+        if device.type == "cuda":
+            torch.cuda.synchronize()
 
     def project_step():
         gen = torch.Generator().manual_seed(1)
-        loss = training_losses(nets.depth, nets.pose, batch, weights, model, frame_ids, gen)["loss"]
+        loss = training_losses(nets.depth, nets.pose, batch, weights, model, frame_ids, gen, autocast=bf16)["loss"]
         loss.backward()
         for p in params:
             p.grad = None
+        sync()
         return loss
 
     def reference_step():
-        loss = reference_losses(nets.depth, nets.pose, batch, weights, model, frame_ids, noise)
-        loss.backward()
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            loss = reference_losses(nets.depth, nets.pose, batch, weights, model, frame_ids, noise)
+        loss.float().backward()
         for p in params:
             p.grad = None
+        sync()
         return loss
 
     with torch.no_grad():
@@ -177,7 +191,8 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
         project_step()
     flops = counter.get_total_flops()
     profile = _profile(project_step)
-    return {"height": height, "width": width, "batch": batch_size, "encoder": model.encoder,
+    return {"device": str(device), "bf16_autocast": bf16, "height": height, "width": width, "batch": batch_size,
+            "encoder": model.encoder,
             "decoder": model.decoder, "width_multiplier": model.width,
             "project_frames_per_s": batch_size / seconds["project"],
             "reference_frames_per_s": batch_size / seconds["reference"],
@@ -300,7 +315,21 @@ def bench_dvc(repo: Path) -> dict:
 
     noop, result = timed(["dvc", "repro"])
     up_to_date = "up to date" in result.stdout
-    return {"noop_repro_s": noop, "noop_was_up_to_date": up_to_date}
+    params = repo / "params.yaml"
+    original = params.read_text()
+    marker = "  preview_frames: "
+    if marker not in original:
+        return {"noop_repro_s": noop, "noop_was_up_to_date": up_to_date}
+    line = next(l for l in original.splitlines() if l.startswith(marker))
+    try:
+        params.write_text(original.replace(line, f"{marker}{int(line.split(':')[1].split('#')[0]) + 1}"))
+        touched, result = timed(["dvc", "repro"])
+        reran = [l.split("'")[1] for l in result.stdout.splitlines() if l.startswith("Running stage")]
+    finally:
+        params.write_text(original)
+    timed(["dvc", "repro"])  # put the report back as the committed params make it
+    return {"noop_repro_s": noop, "noop_was_up_to_date": up_to_date, "report_params_repro_s": touched,
+            "report_params_reran": reran}
 
 
 def timed_repro(workdir: Path, force: bool = False) -> dict:
@@ -395,6 +424,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         results["inference"] = bench_inference(default, *size, rounds, Path(tmp))
     results["dvc"] = bench_dvc(Path.cwd()) if not args.tiny else {"note": "skipped in --tiny"}
+    if not torch.cuda.is_available():
+        results["gpu"] = {"note": "no GPU on this machine; on one, the same command reports frames/s with bf16 autocast"}
     e2e = out / "bench_e2e.json"
     results["end_to_end"] = json.loads(e2e.read_text()) if e2e.exists() else {"note": "not measured"}
     results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -437,10 +468,15 @@ def bench_markdown(r: dict) -> str:
     dv = r["dvc"]
     if "noop_repro_s" in dv:
         lines.append(f"| no-op `dvc repro` | {dv['noop_repro_s']:.2f} s | {_target(dv['noop_repro_s'], 2, False)} |")
+    if "report_params_repro_s" in dv:
+        lines.append(f"| `dvc repro` after touching only `report` params | {dv['report_params_repro_s']:.1f} s, re-ran "
+                     f"{', '.join(dv['report_params_reran']) or 'nothing'} | - |")
     e2e = r["end_to_end"]
     if "total_s" in e2e:
         lines.append(f"| end to end `dvc repro` from a clean data/ | {e2e['total_s'] / 60:.1f} min "
                      f"(measured {e2e.get('when', '?')}) | {_target(e2e['total_s'] / 60, 30, False)} |")
+    if "gpu" in r:
+        lines += ["", f"GPU: {r['gpu']['note']}."]
     lines += ["", f"Peak RSS of the benchmark process: {r['peak_rss_mb']:.0f} MB.", "",
               "Where a default training step spends its CPU time (self time, top ops):", "",
               "| op | share |", "|---|---|"]

@@ -260,6 +260,9 @@ def _content_range_start(response) -> int | None:
 # --------------------------------------------------------------------------- fetch = download + extract
 
 
+EXPANSION_LIMIT = 100  # unpacked bytes per archive byte; image data compresses far less
+
+
 def fetch_archive(url: str, sha256: str | None, cache_dir: Path, target: Path, *, progress: bool = True) -> Path:
     """Download the archive at ``url`` into ``cache_dir``, verify it and extract it to ``target``.
 
@@ -276,7 +279,10 @@ def fetch_archive(url: str, sha256: str | None, cache_dir: Path, target: Path, *
         # Extracting would replace, and so delete, the very archive just downloaded.
         raise UwdepthError(f"{url}: the cached archive {cached} would collide with the extraction target")
     archive = download(url, cached, sha256, progress=progress)
-    safe_extract(archive, Path(target))
+    # No archive we fetch may unpack to more than the free disk, nor to an implausible
+    # multiple of its own size (a decompression bomb).
+    free = shutil.disk_usage(Path(target).parent if Path(target).parent.exists() else cache_dir).free
+    safe_extract(archive, Path(target), max_total_bytes=min(free, EXPANSION_LIMIT * archive.stat().st_size))
     return Path(target)
 
 
