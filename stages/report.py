@@ -63,7 +63,7 @@ def make_figures(params, evals) -> dict[str, str]:
         disp = np.load(Path("data/eval") / m / f"disp_s{params.train.seeds[0]}.npy").astype(np.float32)
         preds[m] = [_resize(1.0 / disp[i], gts[k].shape) for k, i in enumerate(picks)]
     report.figure_qualitative(rgbs, gts, preds, FIGURES / "qualitative.png")
-    captions["qualitative"] = ("Test frames: input, ground truth (black = no ground truth, open water), and the "
+    captions["qualitative"] = ("Test frames: input, ground truth (white = no ground truth: open water), and the "
                                f"median-scaled depth of {', '.join(methods)}, on one colour scale.")
 
     scene_by_name = {s.name: s for s in scenes}
@@ -103,12 +103,13 @@ def make_figures(params, evals) -> dict[str, str]:
     if gap_scene is not None:
         gaps = analysis.frame_gap_errors(gap_scene, params.report.max_frame_gap)
         report.figure_frame_gap(gaps["gaps"], gaps["underwater"], gaps["in_air"], FIGURES / "frame_gap.png")
-        captions["frame_gap"] = (f"Photometric error of warping with the true depth and pose, {gap_scene.name}: "
-                                 "underwater it grows with the frame gap (moving caustics, veiling light), "
-                                 "in air it stays low. Measured: "
+        captions["frame_gap"] = (f"Photometric error of warping with the true depth and pose, {gap_scene.name}, "
+                                 "over pixels that stay in view, mean of 8 frame pairs per gap. Measured "
+                                 "(underwater vs in air): "
                                  + ", ".join(f"gap {g}: {u:.3f} vs {a:.3f}" for g, u, a in
                                              zip(gaps["gaps"], gaps["underwater"], gaps["in_air"])) + ".")
-        tgt, err, valid = analysis.true_geometry_reprojection(gap_scene, 5, 6, params.loss.alpha)
+        shown = analysis.most_background_frame(gap_scene)
+        tgt, err, valid = analysis.true_geometry_reprojection(gap_scene, shown, shown + 1, params.loss.alpha)
         import torch
 
         lvw = local_variation_weight(torch.from_numpy(tgt).permute(2, 0, 1)[None], params.loss.lvw.kernel,

@@ -107,10 +107,11 @@ def true_geometry_reprojection(scene: layout.Scene, target: int, source: int, al
                                use_twin: bool = False):
     """Photometric error of warping frame `source` into frame `target` with the ground-truth
     depth and poses (the benchmark's poses.txt). Returns (target rgb [H,W,3] in [0,1],
-    error [H,W], valid [H,W] bool: pixels with depth). None without poses."""
+    error [H,W], valid [H,W] bool: pixels with depth that stay inside the source frame).
+    None without poses."""
     import torch
 
-    from uwdepth.geometry import warp
+    from uwdepth.geometry import backproject, project
     from uwdepth.losses import photometric_error
 
     pose_file = scene.root / "poses.txt"
@@ -135,11 +136,17 @@ def true_geometry_reprojection(scene: layout.Scene, target: int, source: int, al
     def t(x):
         return torch.from_numpy(np.ascontiguousarray(x))
 
+    h, w = depth.shape
     with torch.no_grad():
-        warped = warp(t(src).permute(2, 0, 1)[None], t(np.maximum(depth, 1e-3))[None, None], t(K)[None],
-                      torch.linalg.inv(t(K))[None], t(T)[None])
+        depth_t = t(np.maximum(depth, 1e-3))[None, None]
+        inv_K = torch.linalg.inv(t(K))[None]
+        grid = project(backproject(depth_t, inv_K), t(K)[None], t(T)[None], h, w)
+        warped = torch.nn.functional.grid_sample(t(src).permute(2, 0, 1)[None], grid, padding_mode="border",
+                                                 align_corners=True)
         error = photometric_error(warped, t(tgt).permute(2, 0, 1)[None], alpha)[0, 0].numpy()
-    return tgt, error, depth > 0
+        # Pixels that leave the source frame compare against clamped borders: keep only co-visible ones.
+        inside = (grid.abs() <= 1).all(-1)[0].numpy()
+    return tgt, error, (depth > 0) & inside
 
 
 def frame_gap_errors(scene: layout.Scene, max_gap: int, samples: int = 8, alpha: float = 0.15) -> dict | None:
@@ -158,3 +165,18 @@ def frame_gap_errors(scene: layout.Scene, max_gap: int, samples: int = 8, alpha:
                 errors.append(float(err[valid].mean()))
             result[key].append(float(np.mean(errors)))
     return result
+
+
+def most_background_frame(scene: layout.Scene, step: int = 10) -> int:
+    """Index of the frame (every `step`-th, not the last) with the most open water: the best
+    frame to show what LVW does. 0 when the scene has no masks."""
+    best, best_share = 0, -1.0
+    for i in range(0, len(scene.frames) - 1, step):
+        frame = scene.frames[i]
+        if frame.mask is None:
+            continue
+        depth = layout.read_depth(frame.depth) if frame.depth is not None else None
+        share = float(layout.read_mask(frame.mask, depth.shape if depth is not None else (1, 1)).mean())
+        if share > best_share:
+            best, best_share = i, share
+    return best

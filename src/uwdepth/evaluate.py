@@ -57,7 +57,7 @@ def predict_disparity(depth_net: torch.nn.Module, frames: np.ndarray, min_depth:
     depth_net.eval().to(device)
     out = []
     for start in range(0, len(frames), batch_size):
-        x = torch.from_numpy(np.ascontiguousarray(frames[start:start + batch_size])).permute(0, 3, 1, 2)
+        x = torch.from_numpy(np.array(frames[start:start + batch_size])).permute(0, 3, 1, 2)  # a writable copy
         disp = depth_net(x.float().div(255).to(device))[("disp", 0)]
         out.append(disp_to_depth(disp.float(), min_depth, max_depth)[0][:, 0].cpu().numpy())
     return np.concatenate(out)
