@@ -88,7 +88,7 @@ def make_project(root: Path, overrides: dict | None = None) -> tuple[Path, dict]
     import yaml
 
     work = root / "project"
-    work.mkdir()
+    work.mkdir(parents=True)
     for item in ("dvc.yaml", "stages", "src", ".dvcignore", ".gitignore", "data/.gitignore"):
         source, target = REPO / item, work / item
         target.parent.mkdir(parents=True, exist_ok=True)
