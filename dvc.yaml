@@ -29,6 +29,8 @@ stages:
       - stages/preprocess.py
       - src/uwdepth/cache.py
       - src/uwdepth/augment.py
+      - src/uwdepth/physics.py
+      - src/uwdepth/data.py
       - data/raw
       - data/splits
     params:
@@ -51,7 +53,8 @@ stages:
       - pretrain
       - model
       - train
-      - loss
+      - loss.smoothness
+      - loss.automask
       - augment.color_jitter
       - augment.flip
     outs:
@@ -97,7 +100,10 @@ stages:
       - src/uwdepth/evaluate.py
       - src/uwdepth/priors.py
       - src/uwdepth/metrics.py
+      - src/uwdepth/data.py
       - data/cache
+      - data/raw
+      - data/splits
     params:
       - eval
     outs:
@@ -112,8 +118,12 @@ stages:
         - stages/evaluate.py
         - src/uwdepth/evaluate.py
         - src/uwdepth/metrics.py
+        - src/uwdepth/data.py
+        - src/uwdepth/checkpoint.py
+        - src/uwdepth/models
         - data/models/${key}
         - data/cache
+        - data/raw
       params:
         - eval
         - train.seeds
@@ -131,10 +141,14 @@ stages:
       - reports/eval
       - data/eval
       - reports/train
+      - data/cache
+      - data/raw
     params:
       - ablations
       - report
       - eval.bg_scenes
+      - train.seeds
+      - loss.alpha
       - loss.lvw
       - augment.homomorphic
     outs:

@@ -95,7 +95,6 @@ augment:
     p: 1.0
     apply_to: input          # input | input_and_target (the authors' code)
     variants: 4
-    reference_width: 968     # cutoffs are in frequency units of a frame this wide
 
 ablations:                   # the trained rows of the paper's Table I
   baseline: {alpha: 0.15, lvw: false, corr: false, aug: false}

@@ -50,7 +50,7 @@ def main(argv=None):
             net, info = ckpt.load_depth_model(Path("data/models") / name / f"s{seed}")
             disps = evaluate.predict_disparity(net, frames, info["min_depth"], info["max_depth"], cfg.batch_size, device)
             np.save(out / f"disp_s{seed}.npy", disps.astype(np.float16))
-            per_seed[f"s{seed}"] = evaluate.evaluate_depths(test, evaluate.disparity_to_depth(disps), list(disps),
+            per_seed[f"s{seed}"] = evaluate.evaluate_depths(test, None, list(disps),
                                                             cfg.min_depth, cfg.max_depth)
     result = {"ablation": name, **evaluate.summarize_seeds(per_seed), "seeds": per_seed}
     atomic_write_json(report, result)

@@ -10,7 +10,7 @@ from pathlib import Path
 from uwdepth import checkpoint as ckpt
 from uwdepth.atomic import atomic_dir, atomic_write_json
 from uwdepth.cache import Cache
-from uwdepth.config import load_params
+from uwdepth.config import HomomorphicConfig, LossConfig, load_params
 from uwdepth.errors import run_cli
 from uwdepth.runs import dvclive_logger
 from uwdepth.train import RunConfig, build_networks, train
@@ -20,6 +20,7 @@ OUT, LIVE = Path("data/models/pretrain"), Path("reports/train/pretrain")
 
 def main(argv=None):
     params = load_params()
+    cache = None if params.train.init_from else Cache("data/cache")
     with atomic_dir(OUT) as out:
         if params.train.init_from:
             source = Path(params.train.init_from)
@@ -28,16 +29,16 @@ def main(argv=None):
             for name in ckpt.WEIGHT_FILES:
                 shutil.copy2(source / name, out / name)
             info = {"weights": True, "from": str(source)}
+        elif params.pretrain.enabled and not cache.manifest["splits"]["train"]["twin"]:
+            info = {"weights": False, "from": "random initialisation (this data has no in-air twin; "
+                                               "set train.init_from to start from published weights)"}
         elif params.pretrain.enabled:
-            # In air, Monodepth2's own recipe: alpha 0.15, no underwater additions.
-            loss = dataclasses.replace(params.loss, alpha=0.15,
-                                       lvw=dataclasses.replace(params.loss.lvw, enabled=False),
-                                       corr=dataclasses.replace(params.loss.corr, enabled=False))
-            augment = dataclasses.replace(params.augment, homomorphic=dataclasses.replace(
-                params.augment.homomorphic, enabled=False))
+            # In air, Monodepth2's own recipe: alpha 0.15, no underwater additions (their settings at
+            # defaults, so that changing them does not invalidate the pretrained weights).
+            loss = LossConfig(alpha=0.15, smoothness=params.loss.smoothness, automask=params.loss.automask)
+            augment = dataclasses.replace(params.augment, homomorphic=HomomorphicConfig())
             run = RunConfig.from_config(params.train, params.model, loss, augment, params.train.seeds[0],
                                         steps=params.pretrain.steps, use_twin=True)
-            cache = Cache("data/cache")
             shutil.rmtree(LIVE, ignore_errors=True)
             live, log = dvclive_logger(LIVE, run, cache)
             summary = train(run, cache, out, Path("data/checkpoints/pretrain"), log=log)

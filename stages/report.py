@@ -81,13 +81,13 @@ def make_figures(params, evals) -> dict[str, str]:
                                     "the dilated ground-truth region.")
 
     rgb = np.asarray(test.frames[picks[0]])
-    cutoffs = [0, 25, 75, 150, 250]
-    scale = rgb.shape[1] / params.augment.homomorphic.reference_width
-    report.figure_panels([(f"F0 = {c}", augment.homomorphic_filter(rgb, c * scale, params.augment.homomorphic.order,
+    cutoffs = [0, 5, 15, 40, 250]
+    report.figure_panels([(f"F0 = {c}", augment.homomorphic_filter(rgb, c, params.augment.homomorphic.order,
                                                                     params.augment.homomorphic.variant), None)
                           for c in cutoffs], FIGURES / "homomorphic.png")
     captions["homomorphic"] = (f"Homomorphic filtering ({params.augment.homomorphic.variant} variant) at cutoffs "
-                               "F0 in units of a 968-pixel-wide frame; F0 = 0 is the original.")
+                               "F0 in cycles per frame (resolution-independent); F0 = 0 is the original. Above the "
+                               "frame's Nyquist radius only the mean brightness survives.")
 
     priors, depths = [], []
     for k, fid in enumerate(test.ids):

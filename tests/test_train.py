@@ -107,3 +107,29 @@ def test_two_process_gloo_training_keeps_ranks_in_sync(tiny_cache, tmp_path):
                                  "PYTHONPATH": str(REPO / "src")})
     assert result.returncode == 0, result.stderr[-2000:]
     assert "ranks in sync" in result.stdout
+
+
+def test_colour_jitter_and_paper_homomorphic_touch_inputs_only(tiny_cache):
+    cache = Cache(tiny_cache / "cache")
+    hom = HomomorphicConfig(enabled=True, p=1.0, cutoff_range=[5.0, 5.0])
+    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(2)}, (0, -1, 1),
+                      AugmentConfig(flip=False, color_jitter=False, homomorphic=hom))
+    b = batcher.batch(3, 2, seed=0)
+    assert not torch.equal(b["inputs"], b["targets"])
+    # one cutoff per sample for all its frames: each input frame is its own target filtered at F0 = 5
+    from uwdepth.augment import homomorphic_filter
+    target = (b["targets"][0, 1].permute(1, 2, 0).numpy() * 255).round().astype("uint8")
+    expected = homomorphic_filter(target, 5.0)
+    assert (abs(b["inputs"][0, 1].permute(1, 2, 0).numpy() * 255 - expected) <= 0.5).all()
+    jitter = Batcher(cache.split("train"), {i: cache.K(i) for i in range(2)}, (0, -1, 1),
+                     AugmentConfig(flip=False, color_jitter=True))
+    found = [not torch.equal(jb["inputs"], jb["targets"]) for jb in (jitter.batch(s, 4, 0) for s in range(4))]
+    assert any(found)  # p = 0.5 per sample
+
+
+def test_checkpoint_from_another_start_is_not_resumed(tiny_cache, tmp_path):
+    cache = Cache(tiny_cache / "cache")
+    train(_run(steps=2), cache, tmp_path / "random", tmp_path / "ck", progress=False)
+    summary = train(_run(steps=2), cache, tmp_path / "init", tmp_path / "ck", init_from=tmp_path / "random",
+                    progress=False)
+    assert summary["resumed_from"] == 0

@@ -46,8 +46,8 @@ def butterworth_highpass(height: int, width: int, cutoff, order: int = 2) -> np.
 def homomorphic_filter(rgb_uint8: np.ndarray, cutoff: float, order: int = 2, variant: str = "paper") -> np.ndarray:
     """Homomorphic filtering of luminance: suppress slowly varying illumination.
 
-    rgb_uint8: [H,W,3] uint8 RGB. cutoff: F0 in frequency-index units of this image
-    (0 returns the input unchanged). variant "paper": YUV, log, Butterworth high-pass,
+    rgb_uint8: [H,W,3] uint8 RGB. cutoff: F0 in cycles per frame, the frequency index of
+    the spectrum, which does not change when a frame is resized (0 returns the input unchanged). variant "paper": YUV, log, Butterworth high-pass,
     exp; variant "authors": YCrCb, log1p, emphasis filter 0.5 + 1.5 * high-pass, expm1
     (the authors' public code). Returns [H,W,3] uint8.
     """

@@ -143,7 +143,8 @@ def _alternate(fns: dict, rounds: int, warmup: int = 2) -> dict[str, float]:
     return {k: float(np.median(v)) for k, v in times.items()}
 
 
-def bench_training(model: ModelConfig, height: int, width: int, batch_size: int, rounds: int) -> dict:
+def bench_training(model: ModelConfig, height: int, width: int, batch_size: int, rounds: int,
+                   probe: str | None = None) -> dict:
     weights = LossWeights(lvw=True, corr=True)
     frame_ids = (0, -1, 1)
     from uwdepth.train import select_device
@@ -184,6 +185,10 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
         gen = torch.Generator().manual_seed(1)
         ours = float(training_losses(nets.depth, nets.pose, batch, weights, model, frame_ids, gen)["loss"])
         ref = float(reference_losses(nets.depth, nets.pose, batch, weights, model, frame_ids, noise))
+    if probe is not None:  # a child process measuring one side's peak memory
+        for _ in range(3):
+            (project_step if probe == "project" else reference_step)()
+        return {"peak_rss_mb": _peak_rss_mb()}
     seconds = _alternate({"project": project_step, "reference": reference_step}, rounds)
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -200,6 +205,27 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
             "loss_project": ours, "loss_reference": ref, "loss_abs_diff": abs(ours - ref),
             "gflops_per_step": flops / 1e9, "achieved_gflop_s": flops / 1e9 / seconds["project"],
             "profile": profile}
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory. VmHWM, unlike ru_maxrss, is not inherited across fork+exec."""
+    try:
+        line = next(l for l in Path("/proc/self/status").read_text().splitlines() if l.startswith("VmHWM:"))
+        return int(line.split()[1]) / 1024
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def peak_rss_per_side(config: str, height: int, width: int, batch_size: int) -> dict[str, float]:
+    """Peak RSS (MB) of 3 training steps of each side, each in a fresh process (peak memory
+    cannot be told apart inside one process)."""
+    out = {}
+    for side in ("project", "reference"):
+        result = subprocess.run([sys.executable, "-m", "uwdepth.bench", "--rss-probe", side, "--probe-config", config,
+                                 "--probe-size", str(height), str(width), str(batch_size)],
+                                capture_output=True, text=True, timeout=600)
+        out[side] = json.loads(result.stdout.strip().splitlines()[-1])["peak_rss_mb"] if result.returncode == 0 else None
+    return out
 
 
 def _profile(step, rows: int = 8) -> list[dict]:
@@ -400,6 +426,9 @@ def main(argv=None) -> int:
     parser.add_argument("--tiny", action="store_true", help="a seconds-long run that only checks the benchmark works")
     parser.add_argument("--end-to-end", action="store_true",
                         help="time the whole default pipeline in a fresh clone (about 25 minutes on 2 cores)")
+    parser.add_argument("--rss-probe", choices=["project", "reference"], help=argparse.SUPPRESS)
+    parser.add_argument("--probe-config", choices=["default", "paper"], default="default", help=argparse.SUPPRESS)
+    parser.add_argument("--probe-size", type=int, nargs=3, default=(64, 96, 8), help=argparse.SUPPRESS)
     parser.add_argument("--in-place", action="store_true",
                         help="with --end-to-end: clear this checkout's data/ outputs and run here instead")
     args = parser.parse_args(argv)
@@ -413,11 +442,18 @@ def main(argv=None) -> int:
 
     default = ModelConfig()
     paper = ModelConfig(encoder="hrnet18", decoder="diffnet", width=1.0, pose_width=1.0)
+    if args.rss_probe:
+        h, w, b = args.probe_size
+        model = paper if args.probe_config == "paper" else default
+        print(json.dumps(bench_training(model, h, w, b, 1, probe=args.rss_probe)))
+        return 0
     size, paper_size = ((32, 64), (32, 64)) if args.tiny else ((64, 96), (96, 128))
     results = {"machine": machine(), "matmul_gflop_s": matmul_gflops(256 if args.tiny else 1024,
                                                                       0.2 if args.tiny else 1.5)}
     results["train_default"] = bench_training(default, *size, 8, rounds)
     results["train_paper"] = bench_training(paper, *paper_size, 2 if args.tiny else 8, max(2, rounds // 4))
+    results["train_default"]["peak_rss_mb"] = peak_rss_per_side("default", *size, 8)
+    results["train_paper"]["peak_rss_mb"] = peak_rss_per_side("paper", *paper_size, 2 if args.tiny else 8)
     results["data"] = bench_data(*size, 8, rounds)
     results["data"]["loader_vs_training"] = (results["data"]["loader_frames_per_s"]
                                              / results["train_default"]["project_frames_per_s"])
@@ -428,12 +464,16 @@ def main(argv=None) -> int:
         results["gpu"] = {"note": "no GPU on this machine; on one, the same command reports frames/s with bf16 autocast"}
     e2e = out / "bench_e2e.json"
     results["end_to_end"] = json.loads(e2e.read_text()) if e2e.exists() else {"note": "not measured"}
-    results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    results["peak_rss_mb"] = _peak_rss_mb()
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(results, indent=2))
     (out / "bench.md").write_text(bench_markdown(results))
     print((out / "bench.md").read_text())
     return 0
+
+
+def _mb(value) -> str:
+    return "n/a" if value is None else f"{value:.0f} MB"
 
 
 def _target(value: float, target: float, higher=True) -> str:
@@ -451,7 +491,8 @@ def bench_markdown(r: dict) -> str:
         lines.append(f"| training step, {label} ({t['encoder']}+{t['decoder']} x{t['width_multiplier']}, "
                      f"{t['width']}x{t['height']}, batch {t['batch']}) | {t['project_frames_per_s']:.1f} frames/s vs "
                      f"{t['reference_frames_per_s']:.1f} eager reference = **{t['speedup']:.2f}x**; loss diff "
-                     f"{t['loss_abs_diff']:.1e} | " + (_target(t["speedup"], 1.5) if label == "default" else "-") + " |")
+                     f"{t['loss_abs_diff']:.1e}; peak RSS {_mb(t['peak_rss_mb']['project'])} vs "
+                     f"{_mb(t['peak_rss_mb']['reference'])} | " + (_target(t["speedup"], 1.5) if label == "default" else "-") + " |")
         lines.append(f"| achieved compute, {label} | {t['achieved_gflop_s']:.1f} GFLOP/s = "
                      f"{100 * t['achieved_gflop_s'] / r['matmul_gflop_s']:.1f}% of dense matmul "
                      f"({r['matmul_gflop_s']:.1f} GFLOP/s) | - |")

@@ -107,15 +107,14 @@ def _write_homomorphic(folder: Path, cfg: HomomorphicConfig, rng: np.random.Gene
     frames = np.load(folder / "frames.npy", mmap_mode="r")
     n, h, w, _ = frames.shape
     cutoffs = augment.draw_cutoffs(rng, cfg.variants * n, cfg.variant, tuple(cfg.cutoff_range)).reshape(cfg.variants, n)
-    scale = w / cfg.reference_width  # cutoffs are given for a reference-width frame
     out = np.lib.format.open_memmap(folder / "homomorphic.npy", "w+", np.uint8, (cfg.variants, n, h, w, 3))
     chunk = 64  # frames per FFT call: large enough to amortise, small enough for memory
     for v in tqdm(range(cfg.variants), desc="homomorphic", unit="variant", disable=not progress):
         for k in range(0, n, chunk):
             out[v, k:k + chunk] = augment.homomorphic_filter_batch(
-                np.asarray(frames[k:k + chunk]), cutoffs[v, k:k + chunk] * scale, cfg.order, cfg.variant)
+                np.asarray(frames[k:k + chunk]), cutoffs[v, k:k + chunk], cfg.order, cfg.variant)
     out.flush()
-    manifest["homomorphic"] = {"variant": cfg.variant, "order": cfg.order, "scale": scale,
+    manifest["homomorphic"] = {"variant": cfg.variant, "order": cfg.order,
                                "cutoffs": np.round(cutoffs, 3).tolist()}
 
 

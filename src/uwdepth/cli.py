@@ -23,12 +23,7 @@ def _frames(source: Path, every: int):
     if source.is_file() and source.suffix.lower() in data.IMAGE_EXTENSIONS:
         yield source.stem, data.read_rgb(source)
         return
-    if source.is_dir():
-        names = sorted(p.stem for p in source.iterdir() if p.suffix.lower() in data.IMAGE_EXTENSIONS)[::every]
-        yield from zip(names, iter_footage(source, every, progress=False))
-        return
-    for k, rgb in enumerate(iter_footage(source, every, progress=False)):
-        yield f"{k * every:08d}", rgb
+    yield from iter_footage(source, every, progress=False)
 
 
 def cmd_predict(args) -> int:
@@ -47,7 +42,8 @@ def cmd_predict(args) -> int:
     for name, rgb in bar:
         K = predict.intrinsics_for_input(model.info, Path(args.intrinsics) if args.intrinsics else None,
                                          rgb.shape[1], rgb.shape[0])
-        if K is not None and K.dist:
+        # Training warps distorted frames with a pinhole model, so only a camera the user names is undistorted.
+        if args.intrinsics and K.dist:
             if undistort is None:
                 undistort = (K.matrix(), np.asarray(K.dist))
             rgb = cv2.undistort(rgb, *undistort)
@@ -85,7 +81,7 @@ def _scale(args, name: str, depth: np.ndarray, ranges) -> tuple[float, str]:
         return 1.0, "none (network units)"
     mode = args.scale[0]
     if mode == "fixed":
-        return float(args.scale[1]), "fixed"
+        return _positive_float(args.scale[1]), "fixed"
     if mode == "range":
         if name not in ranges:
             raise UwdepthError(f"{args.scale[1]}: no range for frame {name}")
@@ -178,6 +174,26 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise UwdepthError(f"--scale fixed: {text!r} is not a number") from None
+    if not np.isfinite(value) or value <= 0:
+        raise UwdepthError(f"--scale fixed: the scale must be positive, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uwdepth", description="Depth from underwater monocular footage.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -193,16 +209,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="median-gt DIR | range CSV | fixed S (default: network units)")
     p.add_argument("--npy", action="store_true", help="also write float32 .npy depth")
     p.add_argument("--pointcloud", action="store_true", help="write a coloured PLY per frame")
-    p.add_argument("--pointcloud-every", type=int, default=1)
+    p.add_argument("--pointcloud-every", type=_positive_int, default=1)
     p.add_argument("--max-range", type=float, default=20.0, help="drop points beyond this depth (open water)")
-    p.add_argument("--every", type=int, default=1, help="use every Nth frame")
+    p.add_argument("--every", type=_positive_int, default=1, help="use every Nth frame")
     p.set_defaults(func=cmd_predict)
 
     e = sub.add_parser("evaluate", help="metrics of a model on an FLSea-layout or pipeline data folder")
     e.add_argument("--model", default="full", help="an ablation, a model folder, or a prior: ulap, mip, udcp")
     e.add_argument("--data", required=True)
     e.add_argument("--out", required=True)
-    e.add_argument("--every", type=int, default=1)
+    e.add_argument("--every", type=_positive_int, default=1)
     e.add_argument("--bg-scenes", nargs="*")
     e.add_argument("--min-depth", type=float, default=1e-3)
     e.add_argument("--max-depth", type=float, default=80.0)
@@ -223,8 +239,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+SCALE_MODES = ("median-gt", "range", "fixed")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "scale", None) and args.scale[0] not in SCALE_MODES:
+        raise UwdepthError(f"--scale: mode must be one of {', '.join(SCALE_MODES)}, got {args.scale[0]!r}")
     if args.command == "predict" and args.engine == "onnx" and args.onnx is None:
         args.onnx = Path(args.model) / "depth.onnx" if Path(args.model).is_dir() else Path("exports") / "depth.onnx"
     return args.func(args)

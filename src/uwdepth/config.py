@@ -148,7 +148,6 @@ class HomomorphicConfig:
     p: float = _bounded(1.0, 0.0, 1.0)
     apply_to: Literal["input", "input_and_target"] = "input"
     variants: int = _bounded(4, 1, 64)
-    reference_width: int = _bounded(968, 1, 100_000)
 
 
 @dataclass(frozen=True)

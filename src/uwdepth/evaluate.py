@@ -68,16 +68,18 @@ def _resize(x: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
                                                  interpolation=cv2.INTER_LINEAR)
 
 
-def evaluate_depths(test: list[TestFrame], depths: list[np.ndarray], disps: list[np.ndarray] | None,
+def evaluate_depths(test: list[TestFrame], depths: list[np.ndarray] | None, disps: list[np.ndarray] | None,
                     min_depth: float, max_depth: float) -> dict:
     """Metrics of predicted depths (any resolution; resized to the ground truth's).
 
-    disps: scaled disparities for BGerror, or None for predictors without one (priors).
+    depths: predicted depths, or None to use 1 / disparity resized to the ground truth's size
+    (Monodepth2 resizes the disparity, then inverts). disps: scaled disparities for BGerror
+    and for that, or None for predictors without one (priors).
     Returns {"overall": {...}, "per_scene": {scene: {...}}, "frames": n}.
     """
     rows, scenes = [], []
     for k, frame in enumerate(test):
-        depth = _resize(depths[k], frame.gt.shape)
+        depth = _resize(depths[k], frame.gt.shape) if depths is not None else 1.0 / _resize(disps[k], frame.gt.shape)
         row = depth_metrics(frame.gt, depth, min_depth, max_depth)
         valid = (frame.gt > min_depth) & (frame.gt < max_depth)
         row["pearson"] = pearson(depth[valid], frame.gt[valid]) if valid.sum() > 1 else float("nan")
@@ -89,10 +91,6 @@ def evaluate_depths(test: list[TestFrame], depths: list[np.ndarray], disps: list
         scenes.append(frame.scene)
     per_scene = {s: mean_metrics([r for r, rs in zip(rows, scenes) if rs == s]) for s in dict.fromkeys(scenes)}
     return {"overall": mean_metrics(rows), "per_scene": per_scene, "frames": len(rows)}
-
-
-def disparity_to_depth(disps: np.ndarray) -> list[np.ndarray]:
-    return [1.0 / d for d in disps]
 
 
 def evaluate_priors(test: list[TestFrame], frames: np.ndarray, train_depth_mean: np.ndarray | None,

@@ -7,6 +7,7 @@ describes it in ``dataset.yaml``; the download_split stage then splits it.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import cv2
@@ -139,7 +140,7 @@ def build_folder(cfg: FolderConfig, raw_dir: Path, progress: bool = True) -> Non
     images = raw_dir / rel / layout.IMAGE_DIR
     images.mkdir(parents=True)
     count = 0
-    for k, rgb in enumerate(iter_footage(source, cfg.every, cfg.max_frames, progress)):
+    for k, (_, rgb) in enumerate(iter_footage(source, cfg.every, cfg.max_frames, progress)):
         layout.write_rgb(images / f"{k:08d}.tiff", rgb)
         shape = rgb.shape[:2]
         count += 1
@@ -150,10 +151,20 @@ def build_folder(cfg: FolderConfig, raw_dir: Path, progress: bool = True) -> Non
                                                           "intrinsics": intrinsics.to_dict()}})
 
 
+def natural_key(path: Path) -> list:
+    """Sort key that orders frame_2 before frame_10."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
 def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, progress: bool = True):
-    """Yield RGB uint8 [H,W,3] frames of a video file or of a folder's images (sorted by name)."""
+    """Yield (name, RGB uint8 [H,W,3]) for a video file's frames (name: the frame index) or a
+    folder's images in natural order (name: the file stem; two files with one stem are refused)."""
     if source.is_dir():
-        paths = sorted(p for p in source.iterdir() if p.suffix.lower() in layout.IMAGE_EXTENSIONS)
+        paths = sorted((p for p in source.iterdir() if p.suffix.lower() in layout.IMAGE_EXTENSIONS), key=natural_key)
+        stems = [p.stem for p in paths]
+        if len(set(stems)) != len(stems):
+            twin = next(s for s in stems if stems.count(s) > 1)
+            raise UwdepthError(f"{source}: two images share the name {twin!r}; keep one format per frame")
         if not paths:
             raise UwdepthError(f"{source}: no images ({', '.join(layout.IMAGE_EXTENSIONS)}) in this folder")
         shape = None
@@ -163,7 +174,7 @@ def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, pr
                 raise UwdepthError(f"{path}: frame is {rgb.shape[1]}x{rgb.shape[0]}, earlier frames are "
                                    f"{shape[1]}x{shape[0]}")
             shape = rgb.shape
-            yield rgb
+            yield path.stem, rgb
         return
     if not source.is_file():
         raise UwdepthError(f"{source}: no such file or folder")
@@ -178,7 +189,7 @@ def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, pr
                 break
             if index % every == 0:
                 yielded += 1
-                yield np.ascontiguousarray(bgr[..., ::-1])
+                yield f"{index:08d}", np.ascontiguousarray(bgr[..., ::-1])
             index += 1
     finally:
         capture.release()

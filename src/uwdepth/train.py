@@ -100,9 +100,10 @@ class Batcher:
                                f"{list(frame_ids[1:])} in the same scene and split")
         self.augment = augment
         self.homomorphic = augment.homomorphic if augment.homomorphic.enabled and not use_twin else None
-        if self.homomorphic is not None and split.homomorphic is None:
-            raise UwdepthError("augment.homomorphic is enabled but the cache has no filtered copies; "
-                               "re-run preprocess with augment.homomorphic.variants >= 1")
+        if (self.homomorphic is not None and self.homomorphic.apply_to == "input_and_target"
+                and split.homomorphic is None):
+            raise UwdepthError("augment.homomorphic.apply_to is input_and_target but the cache has no filtered "
+                               "copies; re-run preprocess with augment.homomorphic.variants >= 1")
         h, w = self.images.shape[1:3]
         self.width = w
         self.K = np.zeros((len(split.scene), 4, 4), np.float32)
@@ -118,26 +119,28 @@ class Batcher:
         rng = np.random.default_rng([seed, step, 0])
         return rng.choice(len(self.samples), size=batch_size, replace=batch_size > len(self.samples))
 
-    def batch(self, step: int, batch_size: int, seed: int, rows: np.ndarray | None = None) -> dict:
-        rng = np.random.default_rng([seed, step, 1])
+    def batch(self, step: int, batch_size: int, seed: int, rows: np.ndarray | None = None, rank: int = 0) -> dict:
+        rng = np.random.default_rng([seed, step, 1, rank])
         if rows is None:
             rows = self.indices(step, batch_size, seed)
         frames = self.samples[rows]  # [B,F] frame indices
         targets = self.images[frames.reshape(-1)].reshape(*frames.shape, *self.images.shape[1:])
         inputs = targets
         hom = self.homomorphic
-        if hom is not None:
+        if hom is not None and hom.apply_to == "input_and_target":
+            # The authors' code: every frame filtered on its own, loss targets included (cached copies).
             V = self.split.homomorphic.shape[0]
-            per_frame = hom.apply_to == "input_and_target"  # the authors' code filters each frame on its own
-            choice = rng.integers(0, V, size=frames.shape if per_frame else frames.shape[:1])
-            use = rng.random(frames.shape if per_frame else frames.shape[:1]) < hom.p
-            if not per_frame:
-                choice = np.repeat(choice[:, None], frames.shape[1], 1)
-                use = np.repeat(use[:, None], frames.shape[1], 1)
+            choice = rng.integers(0, V, size=frames.shape)
+            use = rng.random(frames.shape) < hom.p
             filtered = self.split.homomorphic[choice.reshape(-1), frames.reshape(-1)].reshape(targets.shape)
-            inputs = np.where(use[..., None, None, None], filtered, targets)
-            if per_frame:
-                targets = inputs
+            inputs = targets = np.where(use[..., None, None, None], filtered, targets)
+        elif hom is not None:
+            # The paper: one cutoff per sample, shared by its frames, on the network input only.
+            cutoffs = aug.draw_cutoffs(rng, len(rows), hom.variant, tuple(hom.cutoff_range))
+            cutoffs = np.where(rng.random(len(rows)) < hom.p, cutoffs, 0.0)
+            flat = targets.reshape(-1, *targets.shape[2:])
+            inputs = aug.homomorphic_filter_batch(flat, np.repeat(cutoffs, frames.shape[1]), hom.order,
+                                                  hom.variant).reshape(targets.shape)
         prior = np.asarray(self.split.prior[frames[:, 0]], dtype=np.float32)[:, None]
         K = self.K[frames[:, 0]].copy()
         if self.augment.flip:
@@ -152,6 +155,8 @@ class Batcher:
 
         targets_t = to_tensor(targets)
         inputs_t = targets_t if inputs is targets else to_tensor(inputs)
+        if self.augment.color_jitter:  # network input only, as Monodepth2
+            inputs_t = aug.color_jitter(inputs_t, torch.Generator().manual_seed(int(rng.integers(2**31))))
         K_t = torch.from_numpy(K)
         return {"inputs": inputs_t, "targets": targets_t, "prior": torch.from_numpy(np.ascontiguousarray(prior)),
                 "K": K_t, "inv_K": torch.linalg.inv(K_t)}
@@ -269,7 +274,8 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     split = cache.split("train")
     batcher = Batcher(split, {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids, run.augment,
                       use_twin=run.use_twin)
-    fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True))
+    fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True) + _code_fingerprint()
+                                  + (_folder_fingerprint(init_from) if init_from is not None else ""))
     state_path = checkpoint_dir / ckpt.STATE_FILE
     start = 0
     state = ckpt.load_state(state_path)
@@ -297,11 +303,12 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
                mininterval=2, disable=not progress or rank != 0)
     for step in bar:
         rows = batcher.indices(step, per_rank * world, run.seed)[rank * per_rank:(rank + 1) * per_rank]
-        batch = {k: v.to(device, non_blocking=True) for k, v in batcher.batch(step, per_rank, run.seed, rows).items()}
+        batch = {k: v.to(device, non_blocking=True)
+                 for k, v in batcher.batch(step, per_rank, run.seed, rows, rank).items()}
         noise = torch.Generator().manual_seed(hash((run.seed, step)) & 0x7FFFFFFF)
         out = training_losses(depth_model, pose_model, batch, run.loss, run.model, run.frame_ids, noise, autocast)
         loss = out["loss"]
-        if not torch.isfinite(loss):
+        if not _all_ranks_finite(loss, world):
             raise UwdepthError(f"step {step}: non-finite loss ({_format_terms(out)}); stopped, the last good "
                                f"checkpoint (step {_saved_step(state_path)}) is kept in {state_path}")
         optimizer.zero_grad(set_to_none=True)
@@ -337,6 +344,34 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     return {"steps": run.steps, "resumed_from": resumed_from, "seconds": round(run_seconds, 1),
             "frames_per_s": round(mean_fps, 2) if math.isfinite(mean_fps) else None,
             "final": {k: round(v, 6) for k, v in terms.items()}, "world_size": world, "device": str(device)}
+
+
+def _all_ranks_finite(loss: torch.Tensor, world: int) -> bool:
+    # Every rank must stop together, or the others would wait in the gradient all-reduce forever.
+    finite = torch.isfinite(loss.detach()).float().reshape(1)
+    if world > 1:
+        dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+    return bool(finite.item())
+
+
+TRAINING_CODE = ("train.py", "losses.py", "geometry.py", "augment.py", "cache.py", "checkpoint.py", "models")
+
+
+def _code_fingerprint() -> str:
+    """Hash of the code that decides what training computes: a checkpoint from other code is not resumed."""
+    root = Path(__file__).parent
+    digest = hashlib.sha256()
+    for name in TRAINING_CODE:
+        for path in sorted((root / name).rglob("*.py")) if (root / name).is_dir() else [root / name]:
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _folder_fingerprint(folder: Path) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(Path(folder).glob("*.pth")):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def _format_terms(out: dict) -> str:
