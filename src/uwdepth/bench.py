@@ -330,8 +330,9 @@ def bench_inference(model: ModelConfig, height: int, width: int, rounds: int, wo
 
 def bench_dvc(repo: Path) -> dict:
     """No-op `dvc repro` wall time, and `dvc repro` after touching only the report params."""
-    if not (repo / "dvc.lock").exists():
-        return {"note": "no dvc.lock: run `make repro` first"}
+    if not (repo / "dvc.lock").exists() or not (repo / "data" / "cache").exists():
+        # On a fresh clone `dvc repro` would run the whole pipeline, not measure a no-op.
+        return {"note": "no pipeline outputs here: run `make repro` first to measure DVC's overhead"}
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
 
     def timed(args):
@@ -507,6 +508,8 @@ def bench_markdown(r: dict) -> str:
                      f"ONNX Runtime {v['onnx_frames_per_s']:.0f} frames/s | "
                      + (_target(v['eager_frames_per_s'], 30) if b == "batch1" else "-") + " |")
     dv = r["dvc"]
+    if "note" in dv:
+        lines.append(f"| `dvc repro` overhead | not measured: {dv['note']} | - |")
     if "noop_repro_s" in dv:
         lines.append(f"| no-op `dvc repro` | {dv['noop_repro_s']:.2f} s | {_target(dv['noop_repro_s'], 2, False)} |")
     if "report_params_repro_s" in dv:
