@@ -12,7 +12,7 @@ from uwdepth.atomic import atomic_write_json, atomic_write_text
 from uwdepth.cache import Cache
 from uwdepth.config import load_params
 from uwdepth.errors import UwdepthError, run_cli
-from uwdepth.evaluate import load_test_frames
+from uwdepth.evaluate import load_test_frames, resize_to
 from uwdepth.losses import local_variation_weight
 from uwdepth.metrics import pearson
 
@@ -61,7 +61,7 @@ def make_figures(params, evals) -> dict[str, str]:
     preds = {}
     for m in methods:
         disp = np.load(Path("data/eval") / m / f"disp_s{params.train.seeds[0]}.npy").astype(np.float32)
-        preds[m] = [_resize(1.0 / disp[i], gts[k].shape) for k, i in enumerate(picks)]
+        preds[m] = [resize_to(1.0 / disp[i], gts[k].shape) for k, i in enumerate(picks)]
     report.figure_qualitative(rgbs, gts, preds, FIGURES / "qualitative.png")
     captions["qualitative"] = ("Test frames: input, ground truth (white = no ground truth: open water), and the "
                                f"median-scaled depth of {', '.join(methods)}, on one colour scale.")
@@ -73,7 +73,7 @@ def make_figures(params, evals) -> dict[str, str]:
         frame = tests[i]
         overlay = np.asarray(test.frames[i]).copy()
         if frame.background is not None:
-            bg = _resize(frame.background.astype(np.float32), overlay.shape[:2]) > 0.5
+            bg = resize_to(frame.background.astype(np.float32), overlay.shape[:2]) > 0.5
             overlay[bg] = (0.5 * overlay[bg] + [0, 0, 127]).astype(np.uint8)
         mask_panels.append((frame.id.split("/")[0], overlay, None))
     report.figure_panels(mask_panels, FIGURES / "background_masks.png")
@@ -91,7 +91,7 @@ def make_figures(params, evals) -> dict[str, str]:
 
     priors, depths = [], []
     for k, fid in enumerate(test.ids):
-        gt = _resize(tests[k].gt, (cache.height, cache.width))
+        gt = resize_to(tests[k].gt, (cache.height, cache.width))
         valid = gt > 0
         priors.append(np.asarray(test.prior[k], np.float32)[valid])
         depths.append(gt[valid])
@@ -129,12 +129,6 @@ def make_figures(params, evals) -> dict[str, str]:
         report.figure_training_curves(curves, FIGURES / "training_curves.png")
         captions["training_curves"] = "Total training loss against step for the in-air pretraining and every ablation."
     return captions
-
-
-def _resize(x, shape):
-    import cv2
-
-    return x if x.shape == tuple(shape) else cv2.resize(x.astype(np.float32), (shape[1], shape[0]))
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ preprocess can never leave a half-written entry that training would read.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ from tqdm import tqdm
 
 from uwdepth import augment, data
 from uwdepth.config import HomomorphicConfig
+from uwdepth.download import sha256_of
 from uwdepth.errors import UwdepthError
 from uwdepth.physics import ulap_prior
 
@@ -35,14 +35,6 @@ MANIFEST = "manifest.json"
 
 def _resize(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
     return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 22), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def build_cache(scenes: list[data.Scene], splits: dict[str, list[str]], out_dir: Path, width: int, height: int,
@@ -97,7 +89,7 @@ def build_cache(scenes: list[data.Scene], splits: dict[str, list[str]], out_dir:
     for path in sorted(out_dir.rglob("*.npy")):
         array = np.load(path, mmap_mode="r")
         manifest["files"][str(path.relative_to(out_dir))] = {
-            "shape": list(array.shape), "dtype": str(array.dtype), "sha256": _sha256(path)}
+            "shape": list(array.shape), "dtype": str(array.dtype), "sha256": sha256_of(path)}
     (out_dir / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return manifest
 
@@ -158,7 +150,7 @@ class Cache:
             if list(array.shape) != expected["shape"] or str(array.dtype) != expected["dtype"]:
                 raise UwdepthError(f"{path}: cache file is {array.dtype}{list(array.shape)}, the manifest says "
                                    f"{expected['dtype']}{expected['shape']}; re-run the preprocess stage")
-            if _sha256(path) != expected["sha256"]:
+            if sha256_of(path) != expected["sha256"]:
                 raise UwdepthError(f"{path}: cache file checksum mismatch; re-run the preprocess stage")
 
     def has(self, split: str) -> bool:

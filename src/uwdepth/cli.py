@@ -12,6 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uwdepth import data, evaluate, predict
+from uwdepth.atomic import atomic_write_json
 from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.visualize import colorize
 
@@ -70,7 +71,7 @@ def cmd_predict(args) -> int:
         bar.set_postfix(fps=f"{count / (time.perf_counter() - started):.1f}")
     if count == 0:
         raise UwdepthError(f"{args.input}: no frames")
-    predict.write_json(out / "scale.json", {"mode": args.scale[0] if args.scale else "none", "frames": scales})
+    atomic_write_json(out / "scale.json", {"mode": args.scale[0] if args.scale else "none", "frames": scales})
     _contact_sheet(previews, vmax, out / "contact_sheet.png")
     print(f"predict: {count} frames to {out} ({count / (time.perf_counter() - started):.1f} frames/s)")
     return 0
@@ -142,7 +143,7 @@ def cmd_evaluate(args) -> int:
                                       args.max_depth)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    predict.write_json(out / "metrics.json", {"model": args.model, "data": str(root), **result})
+    atomic_write_json(out / "metrics.json", {"model": args.model, "data": str(root), **result})
     (out / "metrics.md").write_text(_metrics_markdown(result))
     o = result["overall"]
     print(f"evaluate: {result['frames']} frames, AbsRel {o['abs_rel']:.3f}, RMSE {o['rmse']:.3f}, "

@@ -63,7 +63,8 @@ def predict_disparity(depth_net: torch.nn.Module, frames: np.ndarray, min_depth:
     return np.concatenate(out)
 
 
-def _resize(x: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def resize_to(x: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Bilinear resize of a [h,w] map to shape (H, W); returned as is when already that size."""
     return x if x.shape == shape else cv2.resize(x.astype(np.float32), (shape[1], shape[0]),
                                                  interpolation=cv2.INTER_LINEAR)
 
@@ -79,12 +80,12 @@ def evaluate_depths(test: list[TestFrame], depths: list[np.ndarray] | None, disp
     """
     rows, scenes = [], []
     for k, frame in enumerate(test):
-        depth = _resize(depths[k], frame.gt.shape) if depths is not None else 1.0 / _resize(disps[k], frame.gt.shape)
+        depth = resize_to(depths[k], frame.gt.shape) if depths is not None else 1.0 / resize_to(disps[k], frame.gt.shape)
         row = depth_metrics(frame.gt, depth, min_depth, max_depth)
         valid = (frame.gt > min_depth) & (frame.gt < max_depth)
         row["pearson"] = pearson(depth[valid], frame.gt[valid]) if valid.sum() > 1 else float("nan")
         if disps is not None and frame.background is not None:
-            row["bg_error"] = background_error(_resize(disps[k], frame.gt.shape), frame.background)
+            row["bg_error"] = background_error(resize_to(disps[k], frame.gt.shape), frame.background)
         else:
             row["bg_error"] = float("nan")
         rows.append(row)
@@ -117,7 +118,7 @@ def mean_training_depth(scenes: list[data.Scene], ids: list[str], shape: tuple[i
     total = np.zeros(shape, np.float64)
     count = np.zeros(shape, np.float64)
     for frame in picked[:: max(1, len(picked) // limit)]:
-        depth = _resize(data.read_depth(frame.depth), shape)
+        depth = resize_to(data.read_depth(frame.depth), shape)
         total += depth
         count += depth > 0
     mean = np.where(count > 0, total / np.maximum(count, 1), 0)

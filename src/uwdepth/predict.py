@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -192,7 +191,3 @@ def intrinsics_for_input(info: dict, intrinsics_file: Path | None, width: int, h
     else:
         return None
     return base.scaled(width, height)
-
-
-def write_json(path: Path, content) -> None:
-    path.write_text(json.dumps(content, indent=2))

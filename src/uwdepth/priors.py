@@ -9,7 +9,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from uwdepth.physics import ulap_prior
 
 # Song et al.'s fitted ULAP model: d = mu0 + mu1 * max(G, B) + mu2 * R.
 ULAP_COEFFICIENTS = (0.53214829, 0.51309827, -0.91066194)
@@ -51,8 +50,3 @@ def udcp_depth(rgb: np.ndarray, patch: int = 5) -> np.ndarray:
 
 
 PRIORS = {"ulap": ulap_depth, "mip": mip_depth, "udcp": udcp_depth}
-
-
-def prior_cue_map(rgb: np.ndarray) -> np.ndarray:
-    """The raw ULAP cue u (for figures). rgb: [H,W,3] in [0,1]."""
-    return ulap_prior(rgb, channel_axis=-1)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 from tqdm import tqdm
 
 from uwdepth import data as layout
@@ -72,8 +73,6 @@ def _synthetic_intrinsics(spec: synthetic.SceneSpec) -> Intrinsics:
 
 
 def _yaml(data) -> str:
-    import yaml
-
     return yaml.safe_dump(data, sort_keys=False)
 
 
