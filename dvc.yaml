@@ -49,6 +49,8 @@ stages:
       - data.synthetic.seed
     outs:
       - data/cache
+      - reports/preprocess.json:    # uncached: DVC then runs the stage rather than restoring it
+          cache: false
 
   pretrain:
     cmd: python stages/pretrain.py

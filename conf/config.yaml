@@ -127,7 +127,7 @@ ablations:                   # the trained rows of the paper's Table I
 
 uwnet:                       # the UW-Net row of Table I (Gupta and Mitra, ICIP 2019): unpaired domain transfer
   enabled: false             # `dvc exp run -S uwnet.enabled=true` trains it
-  steps: 600                 # about 15 minutes on 2 cores (a step of batch 4 takes ~1.5 s)
+  steps: 600                 # about 24 minutes on 2 cores (a step of batch 4 takes ~2.4 s)
   batch_size: 4
   lr: 0.0001                 # the authors' code
   cycle_weight: 5.0          # the authors' code (CycleGAN: 10)

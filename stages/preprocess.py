@@ -1,23 +1,32 @@
-"""Stage preprocess: decode and resize split frames into the memory-mappable training cache."""
+"""Stage preprocess: decode and resize split frames into the memory-mappable training cache.
+
+Besides the cache it writes a small uncached summary (reports/preprocess.json). That plain output
+also keeps DVC from restoring this stage from its run cache instead of running it, so a killed
+run's staging folder is always cleared by the next run."""
 
 import sys
 from pathlib import Path
 
-from uwdepth.atomic import atomic_dir
+from uwdepth.atomic import stage_outputs
 from uwdepth.config import load_params, resolution_scale
 from uwdepth.data import cache, layout
 from uwdepth.errors import run_cli
+
+CACHE, SUMMARY = Path("data/cache"), Path("reports/preprocess.json")
 
 
 def main(argv=None):
     params = load_params()
     _, scenes = layout.load_dataset("data/raw")
     splits = {name: layout.read_split("data/splits", name) for name in layout.SPLITS}
-    with atomic_dir(Path("data/cache")) as out:
-        manifest = cache.build_cache(scenes, splits, out, params.preprocess.width, params.preprocess.height,
-                                     params.augment.homomorphic, seed=params.data.synthetic.seed,
-                                     cutoff_scale=resolution_scale(params.preprocess.reference_width, params.preprocess.width))
-    counts = {k: len(v["ids"]) for k, v in manifest["splits"].items()}
+    scale = resolution_scale(params.preprocess.reference_width, params.preprocess.width)
+    with stage_outputs() as out:
+        manifest = cache.build_cache(scenes, splits, out.dir(CACHE), params.preprocess.width, params.preprocess.height,
+                                     params.augment.homomorphic, seed=params.data.synthetic.seed, cutoff_scale=scale)
+        counts = {k: len(v["ids"]) for k, v in manifest["splits"].items()}
+        out.write_json(SUMMARY, {"size": [params.preprocess.width, params.preprocess.height], "frames": counts,
+                                 "homomorphic_variants": params.augment.homomorphic.variants,
+                                 "cutoff_scale": scale, "files": manifest["files"]})
     print(f"preprocess: cached {counts} at {params.preprocess.width}x{params.preprocess.height}")
 
 

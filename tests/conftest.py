@@ -81,15 +81,18 @@ def run_cmd(args, cwd, timeout=900, check=True, env_extra=None):
     return result.stdout
 
 
-def make_project(root: Path, overrides: dict | None = None) -> tuple[Path, dict]:
-    """A copy of the project (code, dvc.yaml, tiny params) as a fresh git + DVC repository."""
+def make_project(root: Path, overrides: dict | None = None, profiles: bool = False) -> tuple[Path, dict]:
+    """A copy of the project (code, dvc.yaml, tiny params) as a fresh git + DVC repository; with
+    profiles, also conf/ and Hydra switched on, so that `dvc exp run` composes params.yaml."""
     import shutil
 
     import yaml
 
     work = root / "project"
     work.mkdir(parents=True)
-    for item in ("dvc.yaml", "stages", "src", ".dvcignore", ".gitignore", "data/.gitignore"):
+    items = ["dvc.yaml", "stages", "src", ".dvcignore", ".gitignore", "data/.gitignore"]
+    items += ["conf"] if profiles else []
+    for item in items:
         source, target = REPO / item, work / item
         target.parent.mkdir(parents=True, exist_ok=True)
         if source.is_dir():
@@ -103,6 +106,19 @@ def make_project(root: Path, overrides: dict | None = None) -> tuple[Path, dict]
     run_cmd(["git", "config", "user.name", "ci"], work)
     run_cmd(["dvc", "init", "-q"], work)
     run_cmd(["dvc", "config", "core.analytics", "false"], work)
+    if profiles:
+        run_cmd(["dvc", "config", "hydra.enabled", "true"], work)
     run_cmd(["git", "add", "-A"], work)
     run_cmd(["git", "commit", "-qm", "tiny project"], work)
     return work, params
+
+
+def tiny_overrides(tree: dict = TINY_PARAMS, prefix: str = "") -> list[str]:
+    """TINY_PARAMS as `-S key=value` arguments, for runs whose params.yaml Hydra composes."""
+    args = []
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            args += tiny_overrides(value, f"{prefix}{key}.")
+        else:
+            args += ["-S", f"{prefix}{key}={str(value).lower() if isinstance(value, bool) else value}"]
+    return args

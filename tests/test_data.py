@@ -8,7 +8,7 @@ import pytest
 
 from conftest import REPO, write_flsea_scene
 from uwdepth.config import FlseaConfig, FolderConfig
-from uwdepth.data import layout, sources
+from uwdepth.data import layout, sources, synthetic
 from uwdepth.errors import UwdepthError
 
 
@@ -167,6 +167,26 @@ def test_folder_source_from_video(tmp_path):
     assert scene.intrinsics.fx == pytest.approx(50.0)
     split = layout.split_scenes([scene], test_frames=2, val_frames=1, train_only=[])
     assert split["test"] == [] and len(split["train"]) == 3
+
+
+def test_folder_source_with_auto_step_measures_the_motion_and_keeps_every_kth_frame(tmp_path):
+    spec = synthetic.SceneSpec("slow", seed=5, frames=16, width=96, height=64, water="coastal", speed=0.04,
+                               vehicle_light=False)
+    video = tmp_path / "slow.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (96, 64))
+    for frame in synthetic.render_scene(spec):
+        writer.write(np.ascontiguousarray(frame.image[..., ::-1]))
+    writer.release()
+    (tmp_path / "cam.yaml").write_text("width: 96\nheight: 64\nfx: 80\nfy: 80\ncx: 48\ncy: 32\n")
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    motion = sources.build_folder(FolderConfig(path=str(video), intrinsics=str(tmp_path / "cam.yaml"), every="auto"),
+                                  raw, progress=False, train_size=(96, 64), target_px=3.0)
+    measured = motion["slow"]
+    assert measured["flow_px_by_step"]["1"] < 3.0 < measured["flow_px_by_step"][str(len(measured["flow_px_by_step"]))]
+    assert measured["chosen"] > 1
+    _, (scene,) = layout.load_dataset(raw)
+    assert len(scene.frames) == len(range(0, 16, measured["chosen"]))
 
 
 def test_folder_source_refuses_undecodable_video(tmp_path):

@@ -76,3 +76,13 @@ def test_training_stages_cover_the_resume_fingerprint(stage):
     for path in codebase.import_closure(loop) | {loop}:
         rel = path.relative_to(REPO)
         assert codebase.is_exempt(path) or any(rel == d or d in rel.parents for d in deps), rel
+
+
+def test_no_stage_can_be_restored_from_the_run_cache_instead_of_running():
+    """DVC restores a stage whose plain outputs are all cached from its run cache without running
+    it; a killed run's staging folder would then never be cleared. Each stage has an uncached one."""
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    for name, stage in stages.items():
+        outs = stage.get("do", stage).get("outs", [])
+        uncached = [o for o in outs if isinstance(o, dict) and next(iter(o.values())).get("cache") is False]
+        assert uncached, f"{name}: every plain output is cached"

@@ -3,32 +3,71 @@ UW-Net's row, and the paper's configuration at its full 640x480 size."""
 
 import csv
 import json
+import shlex
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+import yaml
 
-from conftest import make_project, run_cmd
+from conftest import REPO, make_project, run_cmd, tiny_overrides
 from uwdepth.data import synthetic
 
 pytestmark = pytest.mark.slow
 ENV = {"OMP_NUM_THREADS": "1"}
 
 
-def test_own_footage_from_video_to_metric_point_clouds(tmp_path):
-    """Render a dive, encode it as a video, import it with every: auto, train a few steps, and
-    predict with a range CSV: the point clouds carry the CSV's range."""
+def render_dive(folder: Path) -> tuple[Path, Path, list]:
+    """A slow dive rendered by the embedded renderer and encoded as an MJPG video, with its camera
+    YAML: (video, camera, the rendered frames)."""
     spec = synthetic.SceneSpec("dive", seed=11, frames=36, width=128, height=80, water="green", speed=0.08,
                                vehicle_light=False)
     rendered = list(synthetic.render_scene(spec))
-    video = tmp_path / "dive.avi"
+    video = folder / "dive.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 20, (128, 80))
     for frame in rendered:
         writer.write(np.ascontiguousarray(frame.image[..., ::-1]))
     writer.release()
     K = synthetic.intrinsics_for(128, 80)
-    camera = tmp_path / "camera.yaml"
+    camera = folder / "camera.yaml"
     camera.write_text(f"width: 128\nheight: 80\nfx: {K[0, 0]}\nfy: {K[1, 1]}\ncx: {K[0, 2]}\ncy: {K[1, 2]}\n")
+    return video, camera, rendered
+
+
+def readme_command(label: str) -> list[str]:
+    """The one command the README's profile table gives for case `label` ("(a)", "(b)", ...)."""
+    row = next(line for line in (REPO / "README.md").read_text().splitlines() if line.startswith(f"| {label} "))
+    return shlex.split(row.split("`")[1])
+
+
+@pytest.mark.parametrize("label", ["(a)", "(b)"])
+def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
+    """The README's command for the paper on FLSea (on a tiny FLSea-layout folder) and for own
+    footage (on a rendered video), run as written through `dvc exp run`, with only the sizes made
+    tiny."""
+    video, camera, _ = render_dive(tmp_path)
+    paths = {"/data/FLSea-VI": str(flsea_root), "/dives/dive.mp4": str(video), "/dives/camera.yaml": str(camera)}
+    command = readme_command(label)
+    for placeholder, path in paths.items():
+        command = [arg.replace(placeholder, path) for arg in command]
+    assert command[:3] == ["dvc", "exp", "run"]
+    work, _ = make_project(tmp_path / "p", profiles=True)
+    run_cmd([*command, *tiny_overrides()], work, env_extra=ENV, timeout=1800)
+    params = yaml.safe_load((work / "params.yaml").read_text())
+    data = json.loads((work / "reports" / "data.json").read_text())
+    if label == "(a)":
+        assert params["data"]["source"] == "flsea" and params["model"]["encoder"] == "hrnet18"
+        assert json.loads((work / "reports" / "metrics.json").read_text())["rows"]["full"]["abs_rel"] > 0
+    else:
+        assert params["data"]["source"] == "folder" and data["frame_step"]["dive"]["chosen"] > 1
+        assert (work / "data" / "models" / "full" / "s0" / "model.json").exists()
+
+
+def test_own_footage_from_video_to_metric_point_clouds(tmp_path):
+    """Render a dive, encode it as a video, import it with every: auto, train a few steps, and
+    predict with a range CSV: the point clouds carry the CSV's range."""
+    video, camera, rendered = render_dive(tmp_path)
     work, _ = make_project(tmp_path / "p", {
         "data": {"source": "folder", "val_frames": 0, "train_only_scenes": [],
                  "folder": {"path": str(video), "intrinsics": str(camera), "every": "auto"}},
@@ -42,7 +81,7 @@ def test_own_footage_from_video_to_metric_point_clouds(tmp_path):
     with open(ranges, "w", newline="") as handle:
         rows = csv.writer(handle)
         rows.writerow(["frame", "range_m", "u", "v", "radius"])
-        for k, frame in enumerate(rendered[:4]):  # video frames numbered 0, 1, 2, ...
+        for k, frame in enumerate(rendered):  # video frames numbered 0, 1, 2, ...
             rows.writerow([k, float(np.median(frame.depth[v - radius:v + radius + 1, u - radius:u + radius + 1])),
                            u, v, radius])
     out = tmp_path / "pred"

@@ -33,7 +33,7 @@ def test_two_queued_experiments_run_at_once(tmp_path):
     run_cmd(["dvc", "repro"], work)
     run_cmd(["git", "add", "-A"], work)
     run_cmd(["git", "commit", "-qm", "baseline run"], work)
-    for alpha in ("0.05", "0.3"):
+    for alpha in ("0.0", "1.0"):  # pure SSIM against pure L1: two steps of each must end apart
         run_cmd(["dvc", "exp", "run", "--queue", "-S", f"ablations.full.alpha={alpha}"], work)
     run_cmd(["dvc", "queue", "start", "-j", "2"], work)
     deadline = time.time() + 900
@@ -48,6 +48,6 @@ def test_two_queued_experiments_run_at_once(tmp_path):
                 data = rev.get("data", {})
                 metrics = data.get("metrics", {}).get("reports/metrics.json", {}).get("data", {})
                 if metrics:
-                    values.append(metrics["full"]["abs_rel"])
+                    values.append(metrics["rows"]["full"])
     assert len(values) == 2 and values[0] != values[1]
     assert "up to date" in run_cmd(["dvc", "status"], work) or run_cmd(["dvc", "status"], work).strip() == ""

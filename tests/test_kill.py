@@ -15,8 +15,6 @@ import pytest
 
 from conftest import make_project, run_cmd
 
-pytestmark = pytest.mark.slow
-
 ENV = {"DVC_NO_ANALYTICS": "1", "TQDM_DISABLE": "1", "OMP_NUM_THREADS": "1"}
 # A little more work per stage than the other tiny projects, so that a kill lands mid-stage.
 BIGGER = {"data": {"synthetic": {"frames": 24, "width": 128, "height": 80}},
@@ -62,6 +60,11 @@ def same_tree(a: Path, b: Path) -> bool:
     return not mismatch and not errors and all(same_tree(a / d, b / d) for d in cmp.common_dirs)
 
 
+def half_written(work: Path, outputs: list[str], reference: Path) -> list[str]:
+    """The outputs that exist but differ from the uninterrupted run's copy under reference."""
+    return [out for out in outputs if (work / out).exists() and not same_tree(work / out, reference / out)]
+
+
 def leftovers(work: Path) -> list[Path]:
     return [p for p in work.rglob(".tmp-*") if ".dvc" not in p.parts and ".git" not in p.parts] + \
            [p for p in work.rglob(".old-*") if ".dvc" not in p.parts and ".git" not in p.parts]
@@ -69,21 +72,20 @@ def leftovers(work: Path) -> list[Path]:
 
 STAGES = [  # stage, the staging sibling that shows it has started writing, its outputs
     ("download_split", "data/.tmp-raw~*", ["data/raw", "data/splits", "reports/data.json"]),
-    ("preprocess", "data/.tmp-cache~*", ["data/cache"]),
+    ("preprocess", "data/.tmp-cache~*", ["data/cache", "reports/preprocess.json"]),
     ("evaluate@baseline", "data/eval/.tmp-baseline~*", ["data/eval/baseline", "reports/eval/baseline.json"]),
     ("report", "reports/.tmp-figures~*", ["reports/figures", "reports/ablation.md", "reports/ablation.csv",
                                           "reports/claims.json", "reports/metrics.json"]),
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stage, started, outputs", STAGES, ids=[s[0] for s in STAGES])
 def test_killed_stage_reruns_to_the_same_outputs(project, tmp_path, stage, started, outputs):
     snapshot(project, outputs, tmp_path / "uninterrupted")
     kill_when(project, stage, started)
     assert "up to date" not in run_cmd(["dvc", "status", stage], project, env_extra=ENV)  # the kill landed mid-stage
-    for out in outputs:  # complete or absent, never half-written
-        path = project / out
-        assert not path.exists() or same_tree(path, tmp_path / "uninterrupted" / out), out
+    assert half_written(project, outputs, tmp_path / "uninterrupted") == []  # complete or absent
     run_cmd(["dvc", "repro", stage], project, env_extra=ENV)
     for out in outputs:
         assert same_tree(project / out, tmp_path / "uninterrupted" / out), f"{out} differs after the re-run"
@@ -104,6 +106,7 @@ def _train_until(work: Path, stage: str, checkpoint: Path, timeout: float = 300)
     proc.wait()
 
 
+@pytest.mark.slow
 def test_killed_training_resumes_to_the_same_weights_and_curves(tmp_path):
     overrides = {"train": {"steps": 30, "checkpoint_every": 10, "log_every": 5, "threads": 1}}
     straight, _ = make_project(tmp_path / "a", overrides)
@@ -124,3 +127,22 @@ def test_killed_training_resumes_to_the_same_weights_and_curves(tmp_path):
         assert a.read_text() == b.read_text()
     assert leftovers(killed) == []
     assert "up to date" in run_cmd(["dvc", "status", "train@baseline"], killed, env_extra=ENV)
+
+
+def test_the_check_catches_a_stage_that_writes_in_place(tmp_path):
+    """The kill tests can fail: a stage writing its folder in place, killed between two files,
+    leaves a half-written output that the check reports."""
+    work = tmp_path / "toy"
+    work.mkdir()
+    for command in (["git", "init", "-q"], ["dvc", "init", "-q"]):
+        run_cmd(command, work, env_extra=ENV)
+    writer = ("import pathlib, time; out = pathlib.Path('out'); out.mkdir(); (out / 'a').write_text('a'); "
+              "time.sleep(60); (out / 'b').write_text('b')")
+    (work / "dvc.yaml").write_text(f"stages:\n  inplace:\n    cmd: {sys.executable} -c \"{writer}\"\n"
+                                   "    outs:\n      - out:\n          cache: false\n")
+    reference = tmp_path / "uninterrupted" / "out"
+    reference.mkdir(parents=True)
+    (reference / "a").write_text("a")
+    (reference / "b").write_text("b")
+    kill_when(work, "inplace", "out/a", timeout=60)
+    assert half_written(work, ["out"], tmp_path / "uninterrupted") == ["out"]

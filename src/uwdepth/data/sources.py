@@ -6,6 +6,7 @@ describes it in ``dataset.yaml``; the download_split stage then splits it.
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 from pathlib import Path
@@ -154,7 +155,7 @@ def build_folder(cfg: FolderConfig, raw_dir: Path, progress: bool = True, train_
     images.mkdir(parents=True)
     step, motion = cfg.every, {}
     if step == "auto":
-        sample = [rgb for _, rgb in zip(range(MOTION_SAMPLE), iter_footage(source, 1, None, progress=False))]
+        sample = [rgb for _, rgb in itertools.islice(iter_footage(source, 1, None, progress=False), MOTION_SAMPLE)]
         motion[name] = auto_step(sample, *train_size, target_px)
         step = motion[name]["chosen"]
     count = 0

@@ -110,6 +110,7 @@ def _smooth_grid(rng: np.random.Generator, shape: tuple[int, int], cells: float)
 
 
 # ---------------------------------------------------------------- geometry
+SAMPLE_ROW = 1024  # points per row of a remap lookup
 @dataclass
 class Canyon:
     """A heightfield canyon. height: [Ny,Nx] metres; origin: world (x,y) of cell (0,0)."""
@@ -121,10 +122,16 @@ class Canyon:
 
     def sample(self, field: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Bilinear lookup of a grid field at world points. x,y: [N]. Returns [N]."""
-        map_x = ((x - self.origin[0]) / self.step).astype(np.float32).reshape(-1, 1)
-        map_y = ((y - self.origin[1]) / self.step).astype(np.float32).reshape(-1, 1)
-        out = cv2.remap(field, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return out.reshape(-1)
+        n = np.size(x)
+        # remap wants both sides of its maps under 32767: lay the points out in rows of 1024
+        padded = -(-n // SAMPLE_ROW) * SAMPLE_ROW
+        map_x = np.zeros(padded, np.float32)
+        map_y = np.zeros(padded, np.float32)
+        map_x[:n] = (np.ravel(x) - self.origin[0]) / self.step
+        map_y[:n] = (np.ravel(y) - self.origin[1]) / self.step
+        out = cv2.remap(field, map_x.reshape(-1, SAMPLE_ROW), map_y.reshape(-1, SAMPLE_ROW), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(-1)[:n]
 
     def axis_x(self, y: np.ndarray | float) -> np.ndarray:
         """World x of the canyon axis at world y."""

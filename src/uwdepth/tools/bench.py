@@ -211,6 +211,7 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
 # The paper's training set: FLSea canyons minus each scene's last 200 frames (test 150 + val 50), Horse Canyon whole.
 FLSEA_TRAIN_FRAMES = 2751 + 2651 + 932 + 2444
 PAPER_EPOCHS = 20  # Monodepth2's default schedule, which the authors' fork keeps
+GPU_SUSTAINED_TFLOP_S = (25, 100)  # assumed rates for the GPU projection (no GPU here to measure one)
 MEMORY_LIMIT_GB = 22  # a probe stops at this address-space limit instead of swapping a 24 GiB machine
 
 
@@ -444,7 +445,8 @@ def bench_end_to_end(repo: Path, out: Path, in_place: bool = False) -> dict:
     if in_place:
         for path in PIPELINE_OUTPUTS:
             shutil.rmtree(repo / path, ignore_errors=True)
-        result = timed_repro(repo)
+        # forced, so that no stage is restored from DVC's run cache instead of being timed
+        result = timed_repro(repo, force=True)
     else:
         with tempfile.TemporaryDirectory() as tmp:
             clone = Path(tmp) / "clone"
@@ -474,7 +476,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="reports")
     parser.add_argument("--tiny", action="store_true", help="a seconds-long run that only checks the benchmark works")
     parser.add_argument("--end-to-end", action="store_true",
-                        help="time the whole default pipeline in a fresh clone (about 25 minutes on 2 cores)")
+                        help="time the whole default pipeline in a fresh clone (about 40 minutes on 2 cores)")
     parser.add_argument("--rss-probe", choices=["project", "reference"], help=argparse.SUPPRESS)
     parser.add_argument("--probe-config", choices=["default", "paper"], default="default", help=argparse.SUPPRESS)
     parser.add_argument("--probe-size", type=int, nargs=3, default=(64, 96, 8), help=argparse.SUPPRESS)
@@ -587,6 +589,16 @@ def bench_markdown(r: dict) -> str:
                         else "") + f" | {pp['seconds_per_step']:.1f} s per step, {pp['frames_per_s']:.2f} frames/s, peak RSS "
                      f"{_mb(pp['peak_rss_mb'])}; the paper's FLSea training ({FLSEA_TRAIN_FRAMES} frames x {PAPER_EPOCHS} "
                      f"epochs) would take **{cpu_hours:.0f} hours** here | - |")
+        tp = r["train_paper"]
+        step_tflop = tp["gflops_per_step"] / 1e3 * (pp["width"] * pp["height"]) / (tp["width"] * tp["height"]) \
+            * pp["batch"] / tp["batch"]
+        steps = FLSEA_TRAIN_FRAMES * PAPER_EPOCHS / pp["batch"]
+        hours = {rate: steps * step_tflop / rate / 3600 for rate in GPU_SUSTAINED_TFLOP_S}
+        lines.append(f"| paper configuration on a GPU: a projection, not a measurement | {step_tflop:.2f} TFLOP per step "
+                     f"(counted at {tp['width']}x{tp['height']}, scaled by pixels); at an assumed sustained "
+                     + " or ".join(f"{rate} TFLOP/s {h:.1f} h" for rate, h in hours.items())
+                     + " for the FLSea training; a lower bound, since memory-bound ops (warping, pooling, loading) "
+                       "are not counted | - |")
     elif pp:
         lines.append(f"| paper configuration at 640x480 | no batch of {pp['did_not_fit']} fit in {pp['limit_gb']} GB | - |")
     if "gpu" in r:
