@@ -224,6 +224,7 @@ stages:
       - src/uwdepth/data/rgbd.py
       - src/uwdepth/method/__init__.py
       - src/uwdepth/method/domain_transfer.py
+      - src/uwdepth/method/loop.py
       - src/uwdepth/models
       - data/cache
       - data/raw
@@ -255,6 +256,7 @@ stages:
       - src/uwdepth/evaluation/priors.py
       - src/uwdepth/method/__init__.py
       - src/uwdepth/method/domain_transfer.py
+      - src/uwdepth/method/loop.py
       - src/uwdepth/models
       - data/models/uwnet
       - data/cache
@@ -283,6 +285,7 @@ stages:
       - src/uwdepth/evaluation/claims.py
       - src/uwdepth/evaluation/evaluate.py
       - src/uwdepth/evaluation/frame_gap.py
+      - src/uwdepth/evaluation/figures.py
       - src/uwdepth/evaluation/metrics.py
       - src/uwdepth/evaluation/priors.py
       - src/uwdepth/evaluation/report.py
@@ -302,6 +305,7 @@ stages:
       - train.seeds
       - loss.alpha
       - loss.lvw
+      - loss.corr.enabled
       - augment.homomorphic
       - preprocess.reference_width
     outs:

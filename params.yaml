@@ -99,50 +99,60 @@ augment:
     variants: 4
 ablations:
   baseline:
-    alpha: 0.15
-    lvw: false
-    corr: false
-    aug: false
+    loss:
+      alpha: 0.15
   alpha:
-    alpha: 0.1
-    lvw: false
-    corr: false
-    aug: false
+    loss:
+      alpha: 0.1
   corr:
-    alpha: 0.1
-    lvw: false
-    corr: true
-    aug: false
+    loss:
+      alpha: 0.1
+      corr:
+        enabled: true
   lvw:
-    alpha: 0.1
-    lvw: true
-    corr: false
-    aug: false
+    loss:
+      alpha: 0.1
+      lvw:
+        enabled: true
   aug:
-    alpha: 0.1
-    lvw: false
-    corr: false
-    aug: true
+    loss:
+      alpha: 0.1
+    augment:
+      homomorphic:
+        enabled: true
   lvw_aug:
-    alpha: 0.1
-    lvw: true
-    corr: false
-    aug: true
+    loss:
+      alpha: 0.1
+      lvw:
+        enabled: true
+    augment:
+      homomorphic:
+        enabled: true
   corr_aug:
-    alpha: 0.1
-    lvw: false
-    corr: true
-    aug: true
+    loss:
+      alpha: 0.1
+      corr:
+        enabled: true
+    augment:
+      homomorphic:
+        enabled: true
   corr_lvw:
-    alpha: 0.1
-    lvw: true
-    corr: true
-    aug: false
+    loss:
+      alpha: 0.1
+      lvw:
+        enabled: true
+      corr:
+        enabled: true
   full:
-    alpha: 0.1
-    lvw: true
-    corr: true
-    aug: true
+    loss:
+      alpha: 0.1
+      lvw:
+        enabled: true
+      corr:
+        enabled: true
+    augment:
+      homomorphic:
+        enabled: true
 uwnet:
   enabled: false
   steps: 600

@@ -114,16 +114,16 @@ augment:
     apply_to: input          # input | input_and_target (the authors' code)
     variants: 4
 
-ablations:                   # the trained rows of the paper's Table I
-  baseline: {alpha: 0.15, lvw: false, corr: false, aug: false}
-  alpha: {alpha: 0.1, lvw: false, corr: false, aug: false}
-  corr: {alpha: 0.1, lvw: false, corr: true, aug: false}
-  lvw: {alpha: 0.1, lvw: true, corr: false, aug: false}
-  aug: {alpha: 0.1, lvw: false, corr: false, aug: true}
-  lvw_aug: {alpha: 0.1, lvw: true, corr: false, aug: true}
-  corr_aug: {alpha: 0.1, lvw: false, corr: true, aug: true}
-  corr_lvw: {alpha: 0.1, lvw: true, corr: true, aug: false}
-  full: {alpha: 0.1, lvw: true, corr: true, aug: true}
+ablations:                   # the trained rows of the paper's Table I: each overrides any keys of loss and augment
+  baseline: {loss: {alpha: 0.15}}
+  alpha:    {loss: {alpha: 0.1}}
+  corr:     {loss: {alpha: 0.1, corr: {enabled: true}}}
+  lvw:      {loss: {alpha: 0.1, lvw: {enabled: true}}}
+  aug:      {loss: {alpha: 0.1},                                        augment: {homomorphic: {enabled: true}}}
+  lvw_aug:  {loss: {alpha: 0.1, lvw: {enabled: true}},                  augment: {homomorphic: {enabled: true}}}
+  corr_aug: {loss: {alpha: 0.1, corr: {enabled: true}},                 augment: {homomorphic: {enabled: true}}}
+  corr_lvw: {loss: {alpha: 0.1, lvw: {enabled: true}, corr: {enabled: true}}}
+  full:     {loss: {alpha: 0.1, lvw: {enabled: true}, corr: {enabled: true}}, augment: {homomorphic: {enabled: true}}}
 
 uwnet:                       # the UW-Net row of Table I (Gupta and Mitra, ICIP 2019): unpaired domain transfer
   enabled: false             # `dvc exp run -S uwnet.enabled=true` trains it

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from uwdepth.config import load_params, lvw_kernel_at, resolution_scale
+from uwdepth.config import load_params, resolution_scale
 from uwdepth.data.augment import cutoff_span
 from uwdepth.data.cache import Cache
 from uwdepth.device import select_device
@@ -27,12 +27,12 @@ def main(argv=None):
     if workers == 1:
         torch.set_num_threads(threads)
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
+    runs = [RunConfig.from_config(params.train, params.model, loss, augment, seed, scale=scale)
+            for seed in params.train.seeds]
     hom = augment.homomorphic
     effective = {"width": cache.width, "reference_width": params.preprocess.reference_width,
                  "cutoff_range": cutoff_span(hom.variant, tuple(hom.cutoff_range), scale),
-                 "lvw_kernel": lvw_kernel_at(loss.lvw.kernel, scale)}
-    runs = [RunConfig.from_config(params.train, params.model, loss, augment, seed, scale=scale)
-            for seed in params.train.seeds]
+                 "lvw_kernel": runs[0].loss.lvw.kernel}
     name = args.ablation
     summary = train_ablation(name, runs, cache, Path("data/models") / name, Path("data/checkpoints") / name,
                              Path("reports/train") / name, Path("reports/train") / f"{name}.json",

@@ -6,14 +6,13 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
-from uwdepth.config import AugmentConfig, ModelConfig
+from uwdepth.config import AugmentConfig, LossConfig, ModelConfig
 from uwdepth.data.cache import Cache
-from uwdepth.method.losses import LossWeights
 from uwdepth.method.train import RunConfig, train
 from uwdepth.models.build import build_networks
 
 cache_dir, out = Path(sys.argv[1]), Path(sys.argv[2])
-run = RunConfig(model=ModelConfig(width=0.25, pose_width=0.25), loss=LossWeights(), augment=AugmentConfig(),
+run = RunConfig(model=ModelConfig(width=0.25, pose_width=0.25), loss=LossConfig(automask=True), augment=AugmentConfig(),
                 steps=3, batch_size=4, log_every=1, checkpoint_every=10, device="cpu")
 nets = build_networks(run.model)
 before = torch.cat([p.detach().flatten() for p in nets.depth.parameters()]).clone()

@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 
 from conftest import write_flsea_scene
-from uwdepth.config import AugmentConfig, ModelConfig
+from uwdepth.config import AugmentConfig, LossConfig, ModelConfig
 from uwdepth.data import layout
 from uwdepth.data.cache import Cache
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.evaluation.priors import ulap_depth
-from uwdepth.method.losses import LossWeights
 from uwdepth.method.train import RunConfig, train
 from uwdepth.tools import cli, predict
 
@@ -21,7 +20,7 @@ from uwdepth.tools import cli, predict
 @pytest.fixture(scope="module")
 def model_dir(tiny_cache, tmp_path_factory):
     out = tmp_path_factory.mktemp("model")
-    run = RunConfig(model=ModelConfig(width=0.25, pose_width=0.25), loss=LossWeights(), augment=AugmentConfig(),
+    run = RunConfig(model=ModelConfig(width=0.25, pose_width=0.25), loss=LossConfig(automask=True), augment=AugmentConfig(),
                     steps=2, batch_size=2, device="cpu")
     train(run, Cache(tiny_cache / "cache"), out / "s0", out / "ck", progress=False)
     return out / "s0"
@@ -149,13 +148,13 @@ def test_sweep_points_from_exp_show_json(tmp_path):
 
     def exp(alpha, abs_rel):
         return {"rev": "abc1234", "name": f"exp-{alpha}", "data": {
-            "params": {"params.yaml": {"data": {"ablations": {"full": {"alpha": alpha}}}}},
+            "params": {"params.yaml": {"data": {"ablations": {"full": {"loss": {"alpha": alpha}}}}}},
             "metrics": {"reports/metrics.json": {"data": {"rows": {"full": {"abs_rel": abs_rel, "rmse": 2.0,
                                                                             "bg_error": 1.0, "bg_ratio": 0.5}}}}}}}
     shown = [{**exp(0.1, 0.2), "experiments": [{"revs": [exp(0.05, 0.25)]}, {"revs": [exp(0.3, 0.22)]}]}]
-    points = sweep_points(shown, "ablations.full.alpha", "full")
+    points = sweep_points(shown, "ablations.full.loss.alpha", "full")
     assert [p["value"] for p in points] == [0.05, 0.1, 0.3]
-    write_sweep(points, "ablations.full.alpha", tmp_path)
+    write_sweep(points, "ablations.full.loss.alpha", tmp_path)
     assert (tmp_path / "alpha_sweep.png").exists() and "| 0.05 | 0.25 |" in (tmp_path / "alpha_sweep.md").read_text()
 
 

@@ -1,3 +1,4 @@
+import dataclasses
 import subprocess
 import sys
 
@@ -14,21 +15,60 @@ def test_shipped_params_are_valid():
     assert isinstance(params, Params)
     assert set(params.ablations) == {"baseline", "alpha", "corr", "lvw", "aug", "lvw_aug", "corr_aug",
                                      "corr_lvw", "full"}
-    assert params.ablations["baseline"].alpha == 0.15 and params.ablations["full"].alpha == 0.1
+    assert params.ablation("baseline")[0].alpha == 0.15 and params.ablation("full")[0].alpha == 0.1
 
 
 def test_a_row_without_alpha_takes_the_shared_one():
-    params = parse_params({"loss": {"alpha": 0.3}, "ablations": {"x": {"lvw": True}, "y": {"alpha": 0.05}}})
+    params = parse_params({"loss": {"alpha": 0.3}, "ablations": {"x": {"loss": {"lvw": {"enabled": True}}},
+                                                                 "y": {"loss": {"alpha": 0.05}}}})
     assert params.ablation("x")[0].alpha == 0.3 and params.ablation("y")[0].alpha == 0.05
 
 
-def test_ablation_overrides_only_its_columns():
+def test_ablation_overrides_only_its_keys():
     params = load_params(REPO / "params.yaml")
     loss, augment = params.ablation("lvw_aug")
     assert loss.lvw.enabled and not loss.corr.enabled and augment.homomorphic.enabled
     assert loss.lvw.kernel == params.loss.lvw.kernel and loss.smoothness == params.loss.smoothness
+    assert augment.homomorphic.cutoff_range == params.augment.homomorphic.cutoff_range
     with pytest.raises(ConfigError, match="no ablation named 'nope'"):
         params.ablation("nope")
+
+
+def test_a_row_overrides_any_loss_and_augment_key():
+    params = parse_params({"ablations": {
+        "heavy": {"loss": {"corr": {"enabled": True, "weight": 0.5}, "lvw": {"enabled": True, "kernel": 7}},
+                  "augment": {"flip": False, "homomorphic": {"enabled": True, "cutoff_range": [10.0, 20.0]}}},
+        "plain": {}}})
+    loss, augment = params.ablation("heavy")
+    assert (loss.corr.weight, loss.lvw.kernel, loss.lvw.normalize) == (0.5, 7, params.loss.lvw.normalize)
+    assert not augment.flip and augment.homomorphic.cutoff_range == [10.0, 20.0] and augment.color_jitter
+    assert params.ablation("plain") == (params.loss, params.augment)
+
+
+@pytest.mark.parametrize("row, message", [
+    ({"loss": {"lvw": {"kernel": 24}}}, r"ablations.r.loss.lvw.kernel = 24 must be odd"),
+    ({"loss": {"corr": {"weight": -1.0}}}, r"ablations.r.loss.corr.weight = -1.0 is out of range"),
+    ({"loss": {"lvw": True}}, "ablations.r.loss.lvw must be a mapping"),
+    ({"loss": {"alfa": 0.1}}, "unknown key 'alfa' in ablations.r.loss"),
+    ({"augment": {"homomorphic": {"cutoff_range": [9.0, 1.0]}}}, "ablations.r.augment.homomorphic.cutoff_range"),
+    ({"alpha": 0.1, "lvw": True}, r"unknown key 'alpha' in ablations.r \(allowed: loss, augment\)"),
+    ({"loss": [1]}, "ablations.r.loss must be a mapping"),
+    ("lvw", "ablations.r must be a mapping"),
+])
+def test_a_bad_row_override_names_the_row_and_key(row, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_params({"ablations": {"r": row}})
+
+
+def test_the_dataclass_defaults_are_the_shipped_params():
+    """One source of defaults: what conf/ composes (params.yaml, checked against conf/ in
+    test_profiles) is what the typed config holds when a key is left out."""
+    shipped, default = load_params(REPO / "params.yaml"), Params()
+    assert set(shipped.ablations) == set(default.ablations)
+    for name in shipped.ablations:
+        assert shipped.ablation(name) == default.ablation(name), name
+    strip = lambda p: {k: v for k, v in dataclasses.asdict(p).items() if k != "ablations"}  # noqa: E731
+    assert strip(shipped) == strip(default)
 
 
 @pytest.mark.parametrize("override, message", [
@@ -43,7 +83,7 @@ def test_ablation_overrides_only_its_columns():
     ({"train": {"steps": 2.5}}, "train.steps must be an integer"),
     ({"train": {"frame_ids": [1, 0]}}, "frame_ids must start with 0"),
     ({"ablations": {}}, "at least one"),
-    ({"ablations": {"x": {"lvw": "yes"}}}, "ablations.x.lvw must be true or false"),
+    ({"ablations": {"x": {"loss": {"lvw": {"enabled": "yes"}}}}}, "ablations.x.loss.lvw.enabled must be true or false"),
     ({"data": {"source": "ftp"}}, "data.source must be one of"),
     ({"eval": {"test_frames": 0}}, "eval.test_frames = 0 is out of range"),
     ({"train": {"seeds": []}}, "seeds must list at least one"),

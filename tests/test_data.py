@@ -77,7 +77,7 @@ def test_flsea_mask_files_are_not_frames(tmp_path):
     folder = write_flsea_scene(root, "tiny_canyon", frames=5, size=(121, 76))
     stem = sorted((folder / "imgs").iterdir())[0].stem
     cv2.imwrite(str(folder / "imgs" / f"{stem}_skyMask.png"), np.zeros((76, 121), np.uint8))
-    scene = layout.scan_scene("tiny_canyon", folder, sources.FLSEA_CANYONS_INTRINSICS, require_depth=True)
+    scene = layout.scan_scene("tiny_canyon", folder, layout.FLSEA_CANYONS_INTRINSICS, require_depth=True)
     assert len(scene.frames) == 5
     assert scene.frames[0].mask.name == f"{stem}_skyMask.png"
 
@@ -102,7 +102,7 @@ def test_scene_faults(tmp_path, fault, message):
     elif fault == "unpaired_depth":
         images[0].unlink()
     with pytest.raises(UwdepthError, match=message):
-        layout.scan_scene("u_canyon", folder, sources.FLSEA_CANYONS_INTRINSICS, require_depth=True)
+        layout.scan_scene("u_canyon", folder, layout.FLSEA_CANYONS_INTRINSICS, require_depth=True)
 
 
 def test_image_readers_refuse_bad_files(tmp_path):
@@ -262,7 +262,7 @@ def test_bad_or_foreign_poses_skip_the_diagnostic_with_a_warning(tmp_path, capsy
     from uwdepth.data import summary
 
     folder = write_flsea_scene(tmp_path, "tiny_canyon", frames=4)
-    scene = layout.scan_scene("tiny_canyon", folder, sources.FLSEA_CANYONS_INTRINSICS, require_depth=True)
+    scene = layout.scan_scene("tiny_canyon", folder, layout.FLSEA_CANYONS_INTRINSICS, require_depth=True)
     (folder / "poses.txt").write_text("this is not a pose file\n")
     assert summary.scene_mean_flow(scene, gap=1) is None
     assert "warning:" in capsys.readouterr().err

@@ -122,7 +122,9 @@ def test_paper_profile_runs_at_its_full_size(tmp_path):
         "model": {"encoder": "hrnet18", "decoder": "diffnet", "width": 1.0, "pose_width": 1.0},
         "train": {"steps": 2, "batch_size": 1, "lr": 5e-5}, "pretrain": {"steps": 2},
         "eval": {"test_frames": 2, "batch_size": 2},
-        "ablations": {"baseline": {"alpha": 0.15}, "full": {"alpha": 0.1, "lvw": True, "corr": True, "aug": True}}})
+        "ablations": {"baseline": {"loss": {"alpha": 0.15}},
+                      "full": {"loss": {"alpha": 0.1, "lvw": {"enabled": True}, "corr": {"enabled": True}},
+                               "augment": {"homomorphic": {"enabled": True}}}}})
     run_cmd(["dvc", "repro"], work, env_extra=ENV, timeout=3000)
     summary = json.loads((work / "reports" / "train" / "full.json").read_text())
     assert summary["effective"] == {"width": 640, "reference_width": 640, "cutoff_range": [0.0, 250.0],

@@ -34,7 +34,7 @@ def test_two_queued_experiments_run_at_once(tmp_path):
     run_cmd(["git", "add", "-A"], work)
     run_cmd(["git", "commit", "-qm", "baseline run"], work)
     for alpha in ("0.0", "1.0"):  # pure SSIM against pure L1: two steps of each must end apart
-        run_cmd(["dvc", "exp", "run", "--queue", "-S", f"ablations.full.alpha={alpha}"], work)
+        run_cmd(["dvc", "exp", "run", "--queue", "-S", f"ablations.full.loss.alpha={alpha}"], work)
     run_cmd(["dvc", "queue", "start", "-j", "2"], work)
     deadline = time.time() + 900
     while "Running" in run_cmd(["dvc", "queue", "status"], work) or "Queued" in run_cmd(["dvc", "queue", "status"], work):

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
+from uwdepth.config import CorrConfig, LossConfig
 from uwdepth.data.physics import ulap_prior
 from uwdepth.method.losses import (
-    LossWeights,
     correlation_loss,
     local_variation_weight,
     photometric_error,
@@ -12,6 +12,7 @@ from uwdepth.method.losses import (
     smoothness_loss,
     ssim_loss,
 )
+from uwdepth.tools.bench.reference import reference_ssim
 
 
 def test_ssim_of_identical_images_is_zero_and_hand_computed_otherwise():
@@ -27,16 +28,7 @@ def test_ssim_of_identical_images_is_zero_and_hand_computed_otherwise():
 def test_ssim_matches_per_moment_reference():
     torch.manual_seed(0)
     x, y = torch.rand(2, 3, 8, 9), torch.rand(2, 3, 8, 9)
-    pool = torch.nn.AvgPool2d(3, 1)
-    pad = torch.nn.ReflectionPad2d(1)
-    xp, yp = pad(x), pad(y)
-    mx, my = pool(xp), pool(yp)
-    sx = pool(xp * xp) - mx**2
-    sy = pool(yp * yp) - my**2
-    sxy = pool(xp * yp) - mx * my
-    c1, c2 = 0.01**2, 0.03**2
-    ref = torch.clamp((1 - (2 * mx * my + c1) * (2 * sxy + c2) / ((mx**2 + my**2 + c1) * (sx + sy + c2))) / 2, 0, 1)
-    assert torch.allclose(ssim_loss(x, y), ref, atol=1e-6)
+    assert torch.allclose(ssim_loss(x, y), reference_ssim(x, y), atol=1e-6)
 
 
 def test_photometric_error_weights_l1_and_ssim():
@@ -106,11 +98,11 @@ def test_automask_picks_identity_when_warp_is_worse():
     warped = torch.rand(1, 1, 1, 3, 8, 8)
     disps = [torch.full((1, 1, 8, 8), 0.5)]
     prior = torch.rand(1, 1, 8, 8)
-    on = self_supervised_loss(warped, sources, target, disps, torch.ones(1, 1, 8, 8), prior, LossWeights())
+    on = self_supervised_loss(warped, sources, target, disps, torch.ones(1, 1, 8, 8), prior, config=LossConfig(automask=True))
     off = self_supervised_loss(warped, sources, target, disps, torch.ones(1, 1, 8, 8), prior,
-                               LossWeights(automask=False))
+                               config=LossConfig(automask=False))
     assert float(on["reprojection"]) < 1e-6 < float(off["reprojection"])
     with_corr = self_supervised_loss(warped, sources, target, disps, torch.rand(1, 1, 8, 8), prior,
-                                     LossWeights(corr=True, corr_weight=0.5))
+                                     config=LossConfig(automask=True, corr=CorrConfig(enabled=True, weight=0.5)))
     assert float(with_corr["loss"]) == pytest.approx(float(with_corr["reprojection"] + with_corr["smoothness"]
                                                            + 0.5 * with_corr["corr"]), rel=1e-6)

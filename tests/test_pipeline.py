@@ -34,8 +34,8 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     run_cmd(["git", "commit", "-qm", "tiny run"], work)
     assert run_cmd(["git", "status", "--porcelain"], work) == ""
 
-    rerun = run_cmd(["dvc", "exp", "run", "-S", "ablations.full.alpha=0.05"], work)
-    assert yaml.safe_load((work / "params.yaml").read_text())["ablations"]["full"]["alpha"] == 0.05
+    rerun = run_cmd(["dvc", "exp", "run", "-S", "ablations.full.loss.alpha=0.05"], work)
+    assert yaml.safe_load((work / "params.yaml").read_text())["ablations"]["full"]["loss"]["alpha"] == 0.05
     ran = {line.split("'")[1] for line in rerun.splitlines() if line.startswith("Running stage")}
     assert ran == {"train@full", "evaluate@full", "report"}, ran
     diff = run_cmd(["dvc", "metrics", "diff", "--all"], work)

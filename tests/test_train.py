@@ -5,10 +5,9 @@ import pytest
 import torch
 
 from conftest import REPO
-from uwdepth.config import AugmentConfig, HomomorphicConfig, ModelConfig
+from uwdepth.config import AugmentConfig, CorrConfig, HomomorphicConfig, LossConfig, LvwConfig, ModelConfig
 from uwdepth.data.cache import Cache
 from uwdepth.errors import UwdepthError
-from uwdepth.method.losses import LossWeights
 from uwdepth.method.train import Batcher, RunConfig, train, training_losses
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models.build import build_networks
@@ -16,7 +15,7 @@ from uwdepth.models.build import build_networks
 
 def _run(**kw):
     base = dict(model=ModelConfig(width=0.25, pose_width=0.25),
-                loss=LossWeights(lvw=True, corr=True, corr_weight=1e-3),
+                loss=LossConfig(automask=True, lvw=LvwConfig(enabled=True), corr=CorrConfig(enabled=True, weight=1e-3)),
                 augment=AugmentConfig(homomorphic=HomomorphicConfig(enabled=True, variants=2)),
                 steps=6, batch_size=2, checkpoint_every=3, log_every=1, device="cpu")
     base.update(kw)
@@ -88,8 +87,8 @@ def test_paper_configuration_runs_a_step(tiny_cache):
     model = ModelConfig(encoder="hrnet18", decoder="diffnet", width=1.0, pose_width=1.0)
     nets = build_networks(model)
     batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(2)}, (0, -1, 1), AugmentConfig())
-    out = training_losses(nets.depth, nets.pose, batcher.batch(0, 1, 0), LossWeights(lvw=True, corr=True),
-                          model, (0, -1, 1))
+    loss = LossConfig(automask=True, lvw=LvwConfig(enabled=True), corr=CorrConfig(enabled=True))
+    out = training_losses(nets.depth, nets.pose, batcher.batch(0, 1, 0), loss, model, (0, -1, 1))
     out["loss"].backward()
     assert torch.isfinite(out["loss"])
 
@@ -158,7 +157,7 @@ def test_seeds_side_by_side_equal_seeds_one_after_another(tiny_cache, tmp_path):
     from uwdepth.method.runs import plan_workers, train_ablation
 
     cache = Cache(tiny_cache / "cache")
-    runs = [_run(steps=2, seed=s, loss=LossWeights()) for s in (0, 1)]
+    runs = [_run(steps=2, seed=s, loss=LossConfig(automask=True)) for s in (0, 1)]
     torch.set_num_threads(1)  # the workers' thread count, so that both sides sum in the same order
     try:
         for workers, name in ((1, "sequential"), (2, "parallel")):

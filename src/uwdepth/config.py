@@ -126,14 +126,14 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = _bounded(600, 1, 10_000_000)
+    steps: int = _bounded(160, 1, 10_000_000)
     batch_size: int = _bounded(8, 1, 4096)
     lr: float = _bounded(2e-4, 1e-8, 1.0)
-    lr_step: int = _bounded(450, 1, 10_000_000)
+    lr_step: int = _bounded(120, 1, 10_000_000)
     lr_gamma: float = _bounded(0.1, 0.0, 1.0)
     frame_ids: list[int] = _listed(0, -1, 1)
-    seeds: list[int] = _listed(0, min=0)
-    checkpoint_every: int = _bounded(100, 1, 10_000_000)
+    seeds: list[int] = _listed(0, 1, 2, min=0)
+    checkpoint_every: int = _bounded(40, 1, 10_000_000)
     log_every: int = _bounded(20, 1, 10_000_000)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int | None = _bounded(None, 1, 1024)
@@ -150,8 +150,8 @@ class PretrainConfig:
     enabled: bool = True
     steps: int = _bounded(800, 1, 10_000_000)
     lr_step: int = _bounded(600, 1, 10_000_000)
-    underwater_steps: int = _bounded(0, 0, 10_000_000)
-    underwater_lr_step: int = _bounded(750, 1, 10_000_000)
+    underwater_steps: int = _bounded(800, 0, 10_000_000)
+    underwater_lr_step: int = _bounded(600, 1, 10_000_000)
 
 
 @dataclass(frozen=True)
@@ -173,9 +173,15 @@ class CorrConfig:
 class LossConfig:
     alpha: float = _bounded(0.1, 0.0, 1.0)
     smoothness: float = _bounded(1e-3, 0.0, 1e3)
-    automask: bool = True
+    automask: bool = False
     lvw: LvwConfig = field(default_factory=LvwConfig)
     corr: CorrConfig = field(default_factory=CorrConfig)
+
+
+def loss_at_resolution(loss: LossConfig, scale: float) -> LossConfig:
+    """The loss with its pixel parameters (the LVW window) converted from the reference width to the
+    training width (scale = width / reference_width). Applied once, where a run is assembled."""
+    return dataclasses.replace(loss, lvw=dataclasses.replace(loss.lvw, kernel=lvw_kernel_at(loss.lvw.kernel, scale)))
 
 
 @dataclass(frozen=True)
@@ -197,14 +203,26 @@ class AugmentConfig:
 
 
 @dataclass(frozen=True)
-class Ablation:
-    """One row of the paper's Table I: what differs from the shared loss/augment sections
-    (alpha null: loss.alpha)."""
+class AblationRow:
+    """One trained row of the paper's Table I: partial mappings of the ``loss`` and ``augment``
+    sections, merged over the shared ones by :func:`merge_override` (any key, at any depth)."""
 
-    alpha: float | None = _bounded(None, 0.0, 1.0)
-    lvw: bool = False
-    corr: bool = False
-    aug: bool = False
+    loss: dict[str, Any] | None = None
+    augment: dict[str, Any] | None = None
+
+
+def _row(loss=None, augment=None) -> AblationRow:
+    return AblationRow(loss=loss, augment=augment)
+
+
+def _table_rows() -> dict[str, AblationRow]:
+    """The rows conf/config.yaml ships (a test keeps the two equal)."""
+    lvw, corr, aug = {"lvw": {"enabled": True}}, {"corr": {"enabled": True}}, {"homomorphic": {"enabled": True}}
+    return {"baseline": _row({"alpha": 0.15}), "alpha": _row({"alpha": 0.1}),
+            "corr": _row({"alpha": 0.1, **corr}), "lvw": _row({"alpha": 0.1, **lvw}),
+            "aug": _row({"alpha": 0.1}, aug), "lvw_aug": _row({"alpha": 0.1, **lvw}, aug),
+            "corr_aug": _row({"alpha": 0.1, **corr}, aug), "corr_lvw": _row({"alpha": 0.1, **lvw, **corr}),
+            "full": _row({"alpha": 0.1, **lvw, **corr}, aug)}
 
 
 @dataclass(frozen=True)
@@ -258,25 +276,31 @@ class Params:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    ablations: dict[str, Ablation] = field(default_factory=lambda: {"full": Ablation(lvw=True, corr=True, aug=True)},
-                                           metadata={"names": True})
+    ablations: dict[str, AblationRow] = field(default_factory=_table_rows, metadata={"names": True})
     uwnet: UwnetConfig = field(default_factory=UwnetConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
 
     def ablation(self, name: str) -> tuple[LossConfig, AugmentConfig]:
-        """The loss and augmentation settings of one ablation: the shared sections with its overrides."""
+        """The loss and augmentation settings of one row: the shared sections with its overrides."""
         if name not in self.ablations:
             raise ConfigError(f"params.yaml: no ablation named {name!r} (have: {', '.join(self.ablations)})")
         row = self.ablations[name]
-        loss = dataclasses.replace(
-            self.loss,
-            alpha=self.loss.alpha if row.alpha is None else row.alpha,
-            lvw=dataclasses.replace(self.loss.lvw, enabled=row.lvw),
-            corr=dataclasses.replace(self.loss.corr, enabled=row.corr),
-        )
-        homomorphic = dataclasses.replace(self.augment.homomorphic, enabled=row.aug)
-        return loss, dataclasses.replace(self.augment, homomorphic=homomorphic)
+        return (merge_override(self.loss, row.loss, f"ablations.{name}.loss"),
+                merge_override(self.augment, row.augment, f"ablations.{name}.augment"))
+
+
+def merge_override(base, override: dict | None, key: str):
+    """base (a config dataclass) with the keys of override replaced, at any depth, validated as a
+    whole: errors name ``key.<path>``. Lists are replaced, not merged."""
+    return _build(type(base), _deep_merge(dataclasses.asdict(base), override or {}), key)
+
+
+def _deep_merge(base: dict, override: dict) -> dict:
+    merged = dict(base)
+    for k, v in override.items():
+        merged[k] = _deep_merge(merged[k], v) if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+    return merged
 
 
 # ---------------------------------------------------------------- validation
@@ -296,21 +320,12 @@ def _describe(tp) -> str:
 
 
 def _convert(tp, value, key: str, meta: dict):
+    if tp is Any:  # validated where it is used (an ablation row's partial section: merge_override)
+        return value
     origin = typing.get_origin(tp)
     bad = ConfigError(f"params.yaml: {key} must be {_describe(tp)}, got {value!r}")
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        for option in inner:  # e.g. int | Literal["auto"]: the first that takes the value
-            try:
-                return _convert(option, value, key, meta)
-            except ConfigError as err:
-                if len(inner) == 1 or (option is int and isinstance(value, int) and not isinstance(value, bool)):
-                    raise  # an integer of the wrong range: say so, not "must be an integer"
-                last = err
-        raise bad from last
+        return _convert_union(tp, value, key, meta, bad)
     if origin is Literal:
         if value not in typing.get_args(tp):
             raise bad
@@ -358,6 +373,21 @@ def _convert(tp, value, key: str, meta: dict):
     raise TypeError(f"unsupported config type {tp}")  # a bug in this module, not user input
 
 
+def _convert_union(tp, value, key: str, meta: dict, bad: ConfigError):
+    args = typing.get_args(tp)
+    if value is None and type(None) in args:
+        return None
+    inner = [a for a in args if a is not type(None)]
+    for option in inner:  # e.g. int | Literal["auto"]: the first that takes the value
+        try:
+            return _convert(option, value, key, meta)
+        except ConfigError as err:
+            if len(inner) == 1 or (option is int and isinstance(value, int) and not isinstance(value, bool)):
+                raise  # an integer of the wrong range: say so, not "must be an integer"
+            last = err
+    raise bad from last
+
+
 def _check_name(name, key: str) -> None:
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
         raise ConfigError(f"params.yaml: {key} {name!r} is not a valid name (letters, digits, '_' and '-' only)")
@@ -394,10 +424,18 @@ def _build(cls, data, prefix: str):
     return cls(**kwargs)
 
 
-def _check_consistency(params: Params) -> None:
-    low, high = params.augment.homomorphic.cutoff_range if len(params.augment.homomorphic.cutoff_range) == 2 else (1, 0)
+def _check_cutoffs(augment: AugmentConfig, key: str) -> None:
+    cutoffs = augment.homomorphic.cutoff_range
+    low, high = cutoffs if len(cutoffs) == 2 else (1, 0)
     if not 0 <= low <= high:
-        raise ConfigError("params.yaml: augment.homomorphic.cutoff_range must be [low, high] with 0 <= low <= high")
+        raise ConfigError(f"params.yaml: {key}.homomorphic.cutoff_range must be [low, high] with 0 <= low <= high")
+
+
+def _check_consistency(params: Params) -> None:
+    _check_cutoffs(params.augment, "augment")
+    for name in params.ablations:
+        _, augment = params.ablation(name)  # every row's merged sections are validated here, once
+        _check_cutoffs(augment, f"ablations.{name}.augment")
     ids = params.train.frame_ids
     if len(ids) < 2 or ids[0] != 0 or 0 in ids[1:] or len(set(ids)) != len(ids):
         raise ConfigError("params.yaml: train.frame_ids must start with 0 and list distinct non-zero source offsets, "

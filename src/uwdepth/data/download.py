@@ -31,6 +31,7 @@ from typing import BinaryIO
 
 from tqdm import tqdm
 
+from uwdepth.atomic import replace_dir
 from uwdepth.checksum import sha256_of
 from uwdepth.errors import ConfigError, UwdepthError
 
@@ -330,7 +331,11 @@ def safe_extract(archive: Path, target: Path, *, max_total_bytes: int | None = N
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    _swap_into_place(staging, destination)
+    try:
+        replace_dir(staging, destination)  # the previous copy goes only once the new one is in place
+    except OSError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise UwdepthError(f"{target}: could not move the extracted files into place ({exc})") from exc
     return Path(target)
 
 
@@ -347,30 +352,6 @@ def _looks_like_zip(archive: Path) -> bool:
 def _sibling_path(path: Path, prefix: str) -> Path:
     """A fresh, hidden name in the same directory, so renames to and from it stay on one filesystem."""
     return path.parent / f"{prefix}{path.name}-{secrets.token_hex(6)}"
-
-
-def _swap_into_place(staging: Path, target: Path) -> None:
-    """Make ``staging`` become ``target``, discarding any previous ``target`` only once the swap worked."""
-    if not os.path.lexists(target):
-        os.replace(staging, target)
-        return
-    retired = _sibling_path(target, ".old-")
-    os.replace(target, retired)
-    try:
-        os.replace(staging, target)
-    except OSError as exc:
-        os.replace(retired, target)  # better the previous data than none
-        shutil.rmtree(staging, ignore_errors=True)
-        raise UwdepthError(f"{target}: could not move the extracted files into place ({exc})") from exc
-    _remove_path(retired)
-
-
-def _remove_path(path: Path) -> None:
-    """Delete a file, symbolic link or directory tree."""
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
-    else:
-        path.unlink()
 
 
 def _extract_tar(archive: Path, staging: Path, max_total_bytes: int | None) -> None:

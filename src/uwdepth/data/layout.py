@@ -58,6 +58,12 @@ class Intrinsics:
                 "dist": [float(d) for d in self.dist]}
 
 
+# Published FLSea canyons intrinsics at 968x608, with their radial-tangential distortion: the
+# default calibration of real canyons data, and the field of view the embedded benchmark keeps.
+FLSEA_CANYONS_INTRINSICS = Intrinsics(968, 608, 1175.3913, 1174.2805, 466.2595, 271.2117,
+                                      (-0.1328, 0.0980, -0.00473, 0.000713))
+
+
 def intrinsics_from_dict(data, source: str) -> Intrinsics:
     """Validate intrinsics given as ``fx, fy, cx, cy`` or a 3x3 ``K``, with ``width``, ``height``."""
     if not isinstance(data, dict):
@@ -293,8 +299,14 @@ def load_dataset(raw_dir: str | Path) -> tuple[str, list[Scene]]:
         scenes.append(scan_scene(name, raw_dir / entry["path"],
                                  intrinsics_from_dict(entry["intrinsics"], f"{index} ({name})"),
                                  require_depth=bool(entry.get("depth")),
-                                 twin_root=raw_dir / twin if twin else None, every=int(entry.get("every", 1))))
+                                 twin_root=raw_dir / twin if twin else None, every=_scan_step(entry)))
     return data.get("source", "unknown"), scenes
+
+
+def _scan_step(entry: dict) -> int:
+    """The frame step still to apply when scanning a scene: its ``every``, unless the importer
+    already kept only every ``every``-th frame (``stepped_on_import``, a user's footage)."""
+    return 1 if entry.get("stepped_on_import") else int(entry.get("every", 1))
 
 
 # ---------------------------------------------------------------- split

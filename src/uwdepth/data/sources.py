@@ -22,8 +22,6 @@ from uwdepth.data.layout import Intrinsics
 from uwdepth.data.motion import auto_step
 from uwdepth.errors import UwdepthError
 
-FLSEA_CANYONS_INTRINSICS = Intrinsics(968, 608, 1175.3913, 1174.2805, 466.2595, 271.2117,
-                                      (-0.1328, 0.0980, -0.00473, 0.000713))
 SYNTHETIC_TIMESTAMP0 = 16_000_000_000_000_000  # 17 digits, like FLSea's file stems
 FRAME_PERIOD_US = 50_000  # 20 frames per second
 MOTION_SAMPLE = 240  # frames read to choose a frame step from measured motion
@@ -93,7 +91,7 @@ def build_flsea(cfg: FlseaConfig, raw_dir: Path, download_dir: Path, train_size:
         raise UwdepthError("params.yaml: data.source is 'flsea' but neither data.flsea.root nor data.flsea.url is set")
     root = _find_canyons_root(root)
     calibration = Path(cfg.calibration) if cfg.calibration else root / "calibration.yaml"
-    base = layout.read_intrinsics(calibration) if calibration.exists() else FLSEA_CANYONS_INTRINSICS
+    base = layout.read_intrinsics(calibration) if calibration.exists() else layout.FLSEA_CANYONS_INTRINSICS
     if cfg.calibration and not calibration.exists():
         raise UwdepthError(f"{calibration}: calibration file not found (data.flsea.calibration)")
     index, motion = {}, {}
@@ -167,7 +165,8 @@ def build_folder(cfg: FolderConfig, raw_dir: Path, progress: bool = True, train_
         raise UwdepthError(f"{source}: {count} usable frames; training needs at least 3")
     intrinsics = _matching_intrinsics(base, shape[1], shape[0], str(cfg.intrinsics))
     layout.write_dataset_index(raw_dir, "folder", {name: {"path": str(rel), "twin": None, "depth": False,
-                                                          "intrinsics": intrinsics.to_dict(), "imported_every": step}})
+                                                          "intrinsics": intrinsics.to_dict(), "every": step,
+                                                          "stepped_on_import": True}})
     return motion
 
 
@@ -227,4 +226,6 @@ def build_raw(source: str, synthetic_cfg: SyntheticConfig, flsea_cfg: FlseaConfi
         return {}
     if source == "flsea":
         return build_flsea(flsea_cfg, raw_dir, download_dir, train_size, target_px)
-    return build_folder(folder_cfg, raw_dir, progress, train_size, target_px)
+    if source == "folder":
+        return build_folder(folder_cfg, raw_dir, progress, train_size, target_px)
+    raise ValueError(f"unknown data source {source!r}")  # a new source without its branch here: a bug

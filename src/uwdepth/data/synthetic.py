@@ -20,10 +20,7 @@ import cv2
 import numpy as np
 
 from uwdepth.data import physics
-
-# Published FLSea canyons intrinsics at 968x608; the benchmark keeps their field of view.
-FLSEA_SIZE = (968, 608)
-FLSEA_INTRINSICS = (1175.3913, 1174.2805, 466.2595, 271.2117)
+from uwdepth.data.layout import FLSEA_CANYONS_INTRINSICS
 
 MAX_RANGE_M = 15.0  # rays that travel this far without a hit are open water
 GRID_STEP_M = 0.04
@@ -57,8 +54,9 @@ class RenderedFrame:
 
 def intrinsics_for(width: int, height: int) -> np.ndarray:
     """FLSea's canyon intrinsics scaled to width x height. Returns K [3,3]."""
-    sx, sy = width / FLSEA_SIZE[0], height / FLSEA_SIZE[1]
-    fx, fy, cx, cy = FLSEA_INTRINSICS
+    flsea = FLSEA_CANYONS_INTRINSICS  # the benchmark keeps FLSea's field of view
+    sx, sy = width / flsea.width, height / flsea.height
+    fx, fy, cx, cy = flsea.fx, flsea.fy, flsea.cx, flsea.cy
     return np.array([[fx * sx, 0, cx * sx], [0, fy * sy, cy * sy], [0, 0, 1]], dtype=np.float64)
 
 

@@ -1,19 +1,12 @@
-"""The report: Table I for this data beside the paper's, metrics for DVC, and the figures."""
+"""The report's tables: Table I for this data beside the paper's, the claims, and metrics for DVC."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
-import matplotlib
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from uwdepth.atomic import atomic_write_with  # noqa: E402
-from uwdepth.evaluation.metrics import METRIC_KEYS  # noqa: E402
+from uwdepth.evaluation.metrics import METRIC_KEYS
 
 COLUMNS = list(METRIC_KEYS) + ["bg_error", "bg_ratio"]
 LOWER_IS_BETTER = {"abs_rel", "sq_rel", "rmse", "rmse_log", "bg_error", "bg_ratio"}
@@ -51,21 +44,33 @@ def metrics_table(evals: dict[str, dict], claims: list[dict]) -> dict:
     return {"rows": rows, "claims": deltas}
 
 
-def ablation_frame(evals: dict[str, dict], ablations: dict, priors: dict | None) -> pd.DataFrame:
+# The switch columns of Table I, read from each row's resolved loss and augment sections.
+SWITCHES = {"L_corr": lambda loss, augment: loss.corr.enabled, "LVW": lambda loss, augment: loss.lvw.enabled,
+            "Aug": lambda loss, augment: augment.homomorphic.enabled}
+
+
+def row_switches(settings: tuple | None) -> dict:
+    """Table I's switch cells ("x" or "") and alpha of one row; settings: its (LossConfig,
+    AugmentConfig), or None for a row the ablations do not define (priors, UW-Net)."""
+    if settings is None:
+        return {**{name: "" for name in SWITCHES}, "alpha": float("nan")}
+    loss, augment = settings
+    return {**{name: "x" if on(loss, augment) else "" for name, on in SWITCHES.items()}, "alpha": loss.alpha}
+
+
+def ablation_frame(evals: dict[str, dict], rows: dict[str, tuple], priors: dict | None) -> pd.DataFrame:
     """Table I's layout: switches, the seven metrics, BGerror and bg_ratio (mean and std over
     seeds), the change of the mean against the baseline in percent, and the paper's numbers.
-    evals: evaluated rows by name (the ablations, and "uwnet" when it was trained)."""
-    rows = []
+    evals: evaluated rows by name (the ablations, and "uwnet" when it was trained); rows: each
+    ablation's resolved (LossConfig, AugmentConfig)."""
+    table = []
     base = evals.get("baseline", {}).get("mean")
-    names = [*(["start"] if "start" in evals else []), *ablations, *(["uwnet"] if "uwnet" in evals else [])]
+    names = [*(["start"] if "start" in evals else []), *rows, *(["uwnet"] if "uwnet" in evals else [])]
     for name in names:
         result = evals.get(name)
         if not result or "mean" not in result:
             continue
-        row = ablations.get(name)
-        entry = {"method": name, "L_corr": "x" if row and row.corr else "", "LVW": "x" if row and row.lvw else "",
-                 "Aug": "x" if row and row.aug else "", "alpha": row.alpha if row else float("nan"),
-                 "seeds": len(result.get("seeds", {}))}
+        entry = {"method": name, **row_switches(rows.get(name)), "seeds": len(result.get("seeds", {}))}
         for k in COLUMNS:
             entry[k] = result["mean"][k]
             entry[f"{k}_std"] = result["std"][k] if entry["seeds"] > 1 else float("nan")
@@ -73,14 +78,13 @@ def ablation_frame(evals: dict[str, dict], ablations: dict, priors: dict | None)
         if name in PAPER_TABLE:
             for k, value in zip(PAPER_COLUMNS, PAPER_TABLE[name]):
                 entry[f"paper_{k}"] = value
-        rows.append(entry)
+        table.append(entry)
     for name, result in (priors or {}).items():
-        entry = {"method": PRIOR_LABELS.get(name, name), "L_corr": "", "LVW": "", "Aug": "", "alpha": float("nan"),
-                 "seeds": 0}
+        entry = {"method": PRIOR_LABELS.get(name, name), **row_switches(None), "seeds": 0}
         for k in COLUMNS:
             entry[k] = result["overall"][k]
-        rows.append(entry)
-    return pd.DataFrame(rows)
+        table.append(entry)
+    return pd.DataFrame(table)
 
 
 def _change(value: float, reference: float) -> float:
@@ -102,8 +106,9 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
         values = learned[k].astype(float)
         if values.notna().any():
             best[k] = values.min() if k in LOWER_IS_BETTER else values.max()
-    head = "| method | L_corr | LVW | Aug | alpha | " + " | ".join(HEADERS[k] for k in COLUMNS) + " |"
-    rule = "|" + "---|" * (5 + len(COLUMNS))
+    switch_head = "| method | " + " | ".join(SWITCHES) + " | alpha | "
+    head = switch_head + " | ".join(HEADERS[k] for k in COLUMNS) + " |"
+    rule = "|" + "---|" * (2 + len(SWITCHES) + len(COLUMNS))
     spread = " +- std over seeds" if n_seeds > 1 else " (one seed: no spread)"
     lines = ["## This run", "", f"Test split of this data; mean over {n_seeds} seed(s){spread}. Best "
              "self-supervised mean per column in bold. bg_ratio is the scale-free background measure: mean background disparity over "
@@ -111,7 +116,7 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
              "start: the shared start every row trains from (pretrain, one run).", "",
              head, rule]
     for _, r in frame.iterrows():
-        cells = [r["method"], r["L_corr"], r["LVW"], r["Aug"], _fmt(r["alpha"], 2)]
+        cells = [r["method"], *(r[name] for name in SWITCHES), _fmt(r["alpha"], 2)]
         for k in COLUMNS:
             text = _fmt(r[k])
             std = r.get(f"{k}_std", float("nan"))
@@ -123,14 +128,15 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## The paper (FLSea, Table I)", "",
               "Change against the paper's own baseline in percent.", "",
-              "| method | L_corr | LVW | Aug | alpha | " + " | ".join(HEADERS[k] for k in PAPER_COLUMNS) + " |",
-              "|" + "---|" * (5 + len(PAPER_COLUMNS))]
-    switches = {"baseline": ("", "", "", 0.15)}
+              switch_head + " | ".join(HEADERS[k] for k in PAPER_COLUMNS) + " |",
+              "|" + "---|" * (2 + len(SWITCHES) + len(PAPER_COLUMNS))]
+    # The paper's rows take this run's switches of the same name; its baseline is Monodepth2's alpha.
+    switches = {"baseline": [*([""] * len(SWITCHES)), 0.15]}
     for _, r in learned.iterrows():
-        switches[r["method"]] = (r["L_corr"], r["LVW"], r["Aug"], r["alpha"])
+        switches[r["method"]] = [*(r[name] for name in SWITCHES), r["alpha"]]
     for name, values in PAPER_TABLE.items():
-        c, lv, a, alpha = switches.get(name, ("", "", "", float("nan")))
-        cells = [name, c, lv, a, _fmt(alpha, 2)]
+        *cells_on, alpha = switches.get(name, [*([""] * len(SWITCHES)), float("nan")])
+        cells = [name, *cells_on, _fmt(alpha, 2)]
         for k, value in zip(PAPER_COLUMNS, values):
             text = _fmt(value)
             if name not in ("baseline", "uwnet"):
@@ -155,79 +161,13 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
     return "\n".join(lines) + "\n"
 
 
-# ---------------------------------------------------------------- figures
-def save_figure(fig, path: Path) -> None:
-    try:
-        atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
-    finally:
-        plt.close(fig)
-
-
-def figure_qualitative(rgbs, gts, predictions: dict[str, list[np.ndarray]], path: Path) -> None:
-    """Rows of test frames: input, ground truth, then each method's median-scaled depth, one colour scale."""
-    vmax = float(np.percentile(np.concatenate([g[g > 0] for g in gts]), 98))
-    cols = 2 + len(predictions)
-    fig, axes = plt.subplots(len(rgbs), cols, figsize=(2.6 * cols, 1.8 * len(rgbs)), squeeze=False)
-    for i, (rgb, gt) in enumerate(zip(rgbs, gts)):
-        panels = [("input", rgb, None), ("ground truth", np.where(gt > 0, gt, np.nan), "depth")]
-        for name, preds in predictions.items():
-            pred = preds[i]
-            scale = np.median(gt[gt > 0]) / np.median(pred[gt > 0]) if (gt > 0).any() else 1.0
-            panels.append((name, pred * scale, "depth"))
-        for ax, (title, img, kind) in zip(axes[i], panels):
-            if kind is None:
-                ax.imshow(img)
-            else:
-                im = ax.imshow(img, cmap="magma_r", vmin=0, vmax=vmax)
-            ax.set_axis_off()
-            if i == 0:
-                ax.set_title(title, fontsize=9)
-    fig.colorbar(im, ax=axes, shrink=0.6, label="depth (m, median-scaled)")
-    save_figure(fig, path)
-
-
-def figure_panels(panels: list[tuple[str, np.ndarray, str | None]], path: Path, ncols: int | None = None) -> None:
-    """A row (or grid) of titled images; cmap None for RGB."""
-    n = len(panels)
-    ncols = ncols or n
-    nrows = math.ceil(n / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(2.8 * ncols, 2.0 * nrows), squeeze=False)
-    for ax in axes.ravel():
-        ax.set_axis_off()
-    for ax, (title, img, cmap) in zip(axes.ravel(), panels):
-        ax.imshow(img, cmap=cmap)
-        ax.set_title(title, fontsize=9)
-    save_figure(fig, path)
-
-
-def figure_ulap_scatter(prior: np.ndarray, depth: np.ndarray, r: float, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(4.2, 3.4))
-    hb = ax.hexbin(prior, depth, gridsize=50, bins="log", cmap="viridis", mincnt=1)
-    fig.colorbar(hb, ax=ax, label="pixels (log)")
-    ax.set_xlabel("ULAP cue u = max(B,G) - R")
-    ax.set_ylabel("ground-truth depth (m)")
-    ax.set_title(f"ULAP vs depth, Pearson r = {r:.2f}", fontsize=10)
-    save_figure(fig, path)
-
-
-def figure_frame_gap(gaps: list[int], underwater: list[float], in_air: list[float], path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(4.2, 3.2))
-    ax.plot(gaps, underwater, "o-", label="underwater")
-    ax.plot(gaps, in_air, "s-", label="in-air twin")
-    ax.set_xlabel("frame gap")
-    ax.set_ylabel("photometric reprojection error")
-    ax.set_title("Reprojection error with true geometry", fontsize=10)
-    ax.legend()
-    save_figure(fig, path)
-
-
-def figure_training_curves(curves: dict[str, pd.DataFrame], path: Path, column: str = "loss") -> None:
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for name, df in curves.items():
-        ax.plot(df["step"], df[column], label=name, lw=1.2)
-    ax.set_xlabel("step")
-    ax.set_ylabel(column)
-    ax.set_yscale("log")
-    ax.legend(fontsize=7, ncol=2)
-    ax.set_title("Training loss of every ablation", fontsize=10)
-    save_figure(fig, path)
+def ablation_document(frame: pd.DataFrame, n_seeds: int, claims: list[dict], checks: list[dict],
+                      captions: dict[str, str], uwnet_skipped: str | None) -> str:
+    """reports/ablation.md: both tables, the claims and every figure with its caption.
+    uwnet_skipped: why the UW-Net row was not trained (None when it was)."""
+    note = ("" if uwnet_skipped is None else f"The UW-Net row was not trained in this run ({uwnet_skipped}; "
+            "`dvc exp run -S uwnet.enabled=true` trains it).\n")
+    text = ["# Ablation (the paper's Table I on this data)", "", ablation_markdown(frame, n_seeds), note,
+            claims_markdown(claims, checks), "## Figures", ""]
+    text += [f"![{name}](figures/{name}.png)\n\n{caption}\n" for name, caption in captions.items()]
+    return "\n".join(text)

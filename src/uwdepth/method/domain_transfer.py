@@ -14,7 +14,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -24,10 +23,10 @@ import torch
 
 from uwdepth import codebase
 from uwdepth.errors import UwdepthError
-from uwdepth.models.checkpoint import atomic_torch_save, load_state
+from uwdepth.method.loop import Checkpoint, Schedule, resumable_loop
+from uwdepth.models.checkpoint import STATE_FILE
 from uwdepth.models.uwnet import UWNet, channel_from_depth, depth_from_channel
 
-STATE_FILE = "state.pt"
 WEIGHTS_FILE = "uwnet.pth"
 
 
@@ -142,8 +141,6 @@ def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nda
     (rgb [M,H,W,3] uint8, depth [M,H,W] metres). Writes out_dir/uwnet.pth (both generators) and
     out_dir/model.json; resumes from checkpoint_dir/state.pt written for the same run and data.
     Returns a summary (steps, resumed_from, seconds, frames/s, final loss terms)."""
-    from tqdm import tqdm
-
     if len(water) == 0 or len(rgb) == 0:
         raise UwdepthError("UW-Net needs underwater frames and an RGB-D set; one of them is empty")
     torch.manual_seed(run.seed)
@@ -153,30 +150,9 @@ def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nda
     # Adam as the authors' code (TensorFlow defaults beside the learning rate).
     optimizers = (torch.optim.Adam(generators, lr=run.lr), torch.optim.Adam(judges, lr=run.lr))
     histories = (ImageHistory(run.pool_size), ImageHistory(run.pool_size))
-    fingerprint = _fingerprint(run, water, rgb, depth)
-    state_path = checkpoint_dir / STATE_FILE
-    state = load_state(state_path)
-    start = 0
-    if state is not None and state.get("fingerprint") == fingerprint:
-        nets.load_state_dict(state["nets"])
-        for opt, saved in zip(optimizers, state["optimizers"]):
-            opt.load_state_dict(saved)
-        for history, saved in zip(histories, state["histories"]):
-            history.images = list(saved)
-        start = int(state["step"])
-    if on_start is not None:
-        on_start(start)
+    checkpoint = Checkpoint(checkpoint_dir / STATE_FILE, _fingerprint(run, water, rgb, depth))
 
-    def save_checkpoint(step: int) -> None:
-        atomic_torch_save({"step": step, "fingerprint": fingerprint, "nets": nets.state_dict(),
-                           "optimizers": [o.state_dict() for o in optimizers],
-                           "histories": [h.images for h in histories]}, state_path)
-
-    terms: dict[str, float] = {}
-    begun, frames = time.perf_counter(), 0
-    bar = tqdm(range(start, run.steps), initial=start, total=run.steps, desc="uwnet", unit="step", mininterval=2,
-               disable=not progress)
-    for step in bar:
+    def step_fn(step: int) -> dict:
         rng = np.random.default_rng([run.seed, step])
         w = rng.integers(0, len(water), run.batch_size)
         r = rng.integers(0, len(rgb), run.batch_size)  # drawn independently: unpaired
@@ -185,26 +161,26 @@ def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nda
         rgbd_t = rgbd_batch(rgb[r][:, :, ::-1] if flip[1] else rgb[r], depth[r][:, :, ::-1] if flip[1] else depth[r],
                             run.max_depth)
         terms = training_step(nets, water_t, rgbd_t, run.cycle_weight, histories, rng, optimizers)
-        if not all(math.isfinite(v) for v in terms.values()):
-            raise UwdepthError(f"step {step}: non-finite UW-Net loss ({', '.join(f'{k}={v:.4g}' for k, v in terms.items())});"
-                               f" stopped, the last good checkpoint is kept in {state_path}")
-        frames += run.batch_size
-        done = step + 1
-        if log is not None and (done % run.log_every == 0 or done == run.steps):
-            log(done, {**terms, "frames_per_s": frames / max(time.perf_counter() - begun, 1e-9)})
-        if done % run.checkpoint_every == 0 and done < run.steps:
-            save_checkpoint(done)
-        bar.set_postfix(cycle=f"{terms['cycle']:.3f}")
-    bar.close()
-    seconds = time.perf_counter() - begun
-    if run.steps > start:
-        save_checkpoint(run.steps)
+        checkpoint.guard(step, all(math.isfinite(v) for v in terms.values()), "UW-Net loss", terms)
+        return terms
+
+    def snapshot() -> dict:
+        return {"nets": nets.state_dict(), "optimizers": [o.state_dict() for o in optimizers],
+                "histories": [h.images for h in histories]}
+
+    def restore(state: dict) -> None:
+        nets.load_state_dict(state["nets"])
+        for opt, saved in zip(optimizers, state["optimizers"]):
+            opt.load_state_dict(saved)
+        for history, saved in zip(histories, state["histories"]):
+            history.images = list(saved)
+
+    schedule = Schedule(run.steps, run.checkpoint_every, run.log_every, run.batch_size, desc="uwnet")
+    summary = resumable_loop(step_fn, schedule, checkpoint, snapshot, restore, log, on_start, progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.save({"to_rgbd": nets.to_rgbd.state_dict(), "to_water": nets.to_water.state_dict()}, out_dir / WEIGHTS_FILE)
     (out_dir / "model.json").write_text(json.dumps({"kind": "uwnet", **dataclasses.asdict(run)}, indent=2))
-    return {"steps": run.steps, "resumed_from": start, "seconds": round(seconds, 1),
-            "frames_per_s": round(frames / seconds, 2) if frames and seconds > 0 else None,
-            "final": {k: round(v, 6) for k, v in terms.items()}}
+    return summary
 
 
 def load_uwnet(folder: Path):

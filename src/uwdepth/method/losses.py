@@ -6,15 +6,13 @@ hand-computed values; :func:`self_supervised_loss` combines them for a batch.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 
-from uwdepth.config import lvw_kernel_at
+from uwdepth.config import LossConfig
 
 __all__ = ["ssim_loss", "photometric_error", "local_variation_weight", "correlation_loss",
-           "smoothness_loss", "LossWeights", "self_supervised_loss"]
+           "smoothness_loss", "self_supervised_loss"]
 
 SSIM_C1, SSIM_C2 = 0.01**2, 0.03**2
 
@@ -121,58 +119,36 @@ def smoothness_loss(disp: torch.Tensor, img: torch.Tensor) -> torch.Tensor:
     return (grad_disp_x * torch.exp(-grad_img_x)).mean() + (grad_disp_y * torch.exp(-grad_img_y)).mean()
 
 
-@dataclass(frozen=True)
-class LossWeights:
-    """The loss settings a training step needs (from the ablation's LossConfig)."""
-
-    alpha: float = 0.1
-    smoothness: float = 1e-3
-    automask: bool = True
-    lvw: bool = False
-    lvw_kernel: int = 25
-    lvw_normalize: str = "image"
-    lvw_identity: bool = True
-    corr: bool = False
-    corr_weight: float = 1e-5
-    corr_reduce: str = "image"
-
-    @classmethod
-    def from_config(cls, loss, scale: float = 1.0) -> "LossWeights":
-        """From a LossConfig; scale (training width / reference width) converts the LVW window."""
-        return cls(alpha=loss.alpha, smoothness=loss.smoothness, automask=loss.automask,
-                   lvw=loss.lvw.enabled, lvw_kernel=lvw_kernel_at(loss.lvw.kernel, scale), lvw_normalize=loss.lvw.normalize,
-                   lvw_identity=loss.lvw.weight_identity, corr=loss.corr.enabled,
-                   corr_weight=loss.corr.weight, corr_reduce=loss.corr.reduce)
-
-
 def self_supervised_loss(warped: torch.Tensor, sources: torch.Tensor, target: torch.Tensor,
-                         disps: list[torch.Tensor], depth0: torch.Tensor, prior: torch.Tensor,
-                         weights: LossWeights, noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                         disps: list[torch.Tensor], depth0: torch.Tensor, prior: torch.Tensor, *,
+                         config: LossConfig, noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Monodepth2's per-pixel minimum reprojection with automasking, averaged over scales.
 
     warped: [S,F,B,3,H,W] sources warped into the target at each of S scales (F sources);
     sources: [F,B,3,H,W] un-warped sources (identity reprojection for automasking);
     target: [B,3,H,W]; disps: S tensors [B,1,H/2^s,W/2^s]; depth0: [B,1,H,W] scale-0 depth;
     prior: [B,1,H,W] ULAP of the un-augmented target; noise: [F,B,1,H,W] tie-breaking
-    noise for the identity losses (Monodepth2 adds randn * 1e-5).
+    noise for the identity losses (Monodepth2 adds randn * 1e-5); config: the row's loss, its LVW
+    window already at the training resolution (:func:`uwdepth.config.loss_at_resolution`).
     Returns a dict with "loss" (the total) and every term, all scalars.
     """
-    S, Fn, B = warped.shape[:3]
+    S, n_src, B = warped.shape[:3]
     h, w = target.shape[-2:]
-    reprojection = photometric_error(warped.reshape(S * Fn * B, 3, h, w),
-                                     target.repeat(S * Fn, 1, 1, 1), weights.alpha).reshape(S, Fn, B, h, w)
-    lvw = local_variation_weight(target, weights.lvw_kernel, weights.lvw_normalize)[:, 0] if weights.lvw else None
+    reprojection = photometric_error(warped.reshape(S * n_src * B, 3, h, w),
+                                     target.repeat(S * n_src, 1, 1, 1), config.alpha).reshape(S, n_src, B, h, w)
+    lvw_cfg = config.lvw
+    lvw = local_variation_weight(target, lvw_cfg.kernel, lvw_cfg.normalize)[:, 0] if lvw_cfg.enabled else None
     if lvw is not None:
         reprojection = reprojection * lvw
     candidates = [reprojection]
-    if weights.automask:
-        identity = photometric_error(sources.reshape(Fn * B, 3, h, w), target.repeat(Fn, 1, 1, 1),
-                                     weights.alpha).reshape(1, Fn, B, h, w)
+    if config.automask:
+        identity = photometric_error(sources.reshape(n_src * B, 3, h, w), target.repeat(n_src, 1, 1, 1),
+                                     config.alpha).reshape(1, n_src, B, h, w)
         if noise is not None:
-            identity = identity + noise.reshape(1, Fn, B, h, w)
-        if lvw is not None and weights.lvw_identity:
+            identity = identity + noise.reshape(1, n_src, B, h, w)
+        if lvw is not None and lvw_cfg.weight_identity:
             identity = identity * lvw
-        candidates.insert(0, identity.expand(S, Fn, B, h, w))
+        candidates.insert(0, identity.expand(S, n_src, B, h, w))
     per_pixel = torch.cat(candidates, 1).min(1).values  # [S,B,H,W]
     reprojection_term = per_pixel.mean()
 
@@ -180,13 +156,13 @@ def self_supervised_loss(warped: torch.Tensor, sources: torch.Tensor, target: to
     for s, disp in enumerate(disps):
         colour = target if disp.shape[-2:] == (h, w) else F.interpolate(target, size=disp.shape[-2:], mode="area")
         smooth = smooth + smoothness_loss(disp, colour) / (2**s)
-    smooth_term = weights.smoothness * smooth / S
+    smooth_term = config.smoothness * smooth / S
 
     terms = {"reprojection": reprojection_term, "smoothness": smooth_term}
     total = reprojection_term + smooth_term
-    if weights.corr:
-        corr = correlation_loss(depth0, prior, weights.corr_reduce)
+    if config.corr.enabled:
+        corr = correlation_loss(depth0, prior, config.corr.reduce)
         terms["corr"] = corr
-        total = total + weights.corr_weight * corr
+        total = total + config.corr.weight * corr
     terms["loss"] = total
     return terms

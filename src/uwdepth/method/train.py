@@ -12,9 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -25,47 +23,53 @@ import torch.distributed as dist
 import torch.nn.functional as F
 
 from uwdepth import codebase
-from uwdepth.config import AugmentConfig, ModelConfig
+from uwdepth.config import AugmentConfig, LossConfig, ModelConfig, TrainConfig, loss_at_resolution
 from uwdepth.data import augment as aug
 from uwdepth.data.cache import Cache, SplitCache
 from uwdepth.data.layout import training_targets
 from uwdepth.device import select_device
 from uwdepth.errors import UwdepthError
 from uwdepth.method.geometry import backproject, pose_from_parameters, project
-from uwdepth.method.losses import LossWeights, self_supervised_loss
+from uwdepth.method.loop import Checkpoint, Schedule, resumable_loop
+from uwdepth.method.losses import self_supervised_loss
 from uwdepth.models import DepthNet, disp_to_depth
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models.build import SCALES, Networks, build_networks, model_info
 
+_TRAIN = TrainConfig()  # a run's defaults are the params' defaults
+
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything one training run needs; built by a stage from the validated params."""
+    """Everything one training run needs; built by a stage from the validated params.
+
+    loss: the row's loss with its pixel parameters at the training resolution (see from_config);
+    cutoff_scale: training width / reference width, for the homomorphic cutoffs."""
 
     model: ModelConfig
-    loss: LossWeights
+    loss: LossConfig
     augment: AugmentConfig
-    frame_ids: tuple[int, ...] = (0, -1, 1)
-    steps: int = 600
-    batch_size: int = 8
-    lr: float = 2e-4
-    lr_step: int = 450
-    lr_gamma: float = 0.1
+    frame_ids: tuple[int, ...] = tuple(_TRAIN.frame_ids)
+    steps: int = _TRAIN.steps
+    batch_size: int = _TRAIN.batch_size
+    lr: float = _TRAIN.lr
+    lr_step: int = _TRAIN.lr_step
+    lr_gamma: float = _TRAIN.lr_gamma
     seed: int = 0
     use_twin: bool = False
-    checkpoint_every: int = 100
-    log_every: int = 20
-    device: str = "auto"
-    cutoff_scale: float = 1.0  # homomorphic cutoffs: training width / reference width
+    checkpoint_every: int = _TRAIN.checkpoint_every
+    log_every: int = _TRAIN.log_every
+    device: str = _TRAIN.device
+    cutoff_scale: float = 1.0
 
     @classmethod
-    def from_config(cls, train, model: ModelConfig, loss, augment: AugmentConfig, seed: int,
+    def from_config(cls, train: TrainConfig, model: ModelConfig, loss: LossConfig, augment: AugmentConfig, seed: int,
                     steps: int | None = None, use_twin: bool = False, scale: float = 1.0,
                     lr_step: int | None = None) -> "RunConfig":
-        """Assemble a run from the validated TrainConfig, ModelConfig, LossConfig and AugmentConfig.
-        scale: training width / the reference width the paper's pixel parameters refer to;
-        steps, lr_step: a phase's own schedule instead of train.steps and train.lr_step."""
-        return cls(model=model, loss=LossWeights.from_config(loss, scale), augment=augment, cutoff_scale=scale,
+        """Assemble a run from the validated sections. scale: training width / the reference width the
+        paper's pixel parameters refer to, applied here and only here; steps, lr_step: a phase's own
+        schedule instead of train.steps and train.lr_step."""
+        return cls(model=model, loss=loss_at_resolution(loss, scale), augment=augment, cutoff_scale=scale,
                    frame_ids=tuple(train.frame_ids), steps=steps or train.steps, batch_size=train.batch_size,
                    lr=train.lr, lr_step=lr_step or train.lr_step, lr_gamma=train.lr_gamma, seed=seed, use_twin=use_twin,
                    checkpoint_every=train.checkpoint_every, log_every=train.log_every, device=train.device)
@@ -179,7 +183,7 @@ def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tu
     return poses
 
 
-def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, weights: LossWeights,
+def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, loss: LossConfig,
                     model: ModelConfig, frame_ids: tuple[int, ...], noise_generator: torch.Generator | None = None,
                     autocast: bool = False) -> dict[str, torch.Tensor]:
     """One self-supervised step's loss terms for a batch (see :class:`Batcher`).
@@ -205,9 +209,10 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
     warped = F.grid_sample(source_rep, grids, mode="bilinear", padding_mode="border", align_corners=True)
     warped = warped.reshape(n_src, S, B, 3, H, W).transpose(0, 1)
     noise = None
-    if weights.automask:
+    if loss.automask:
         noise = torch.randn((n_src, B, 1, H, W), generator=noise_generator).to(targets.device) * 1e-5
-    return self_supervised_loss(warped, sources, targets[:, 0], disps, depth[:B], batch["prior"], weights, noise)
+    return self_supervised_loss(warped, sources, targets[:, 0], disps, depth[:B], batch["prior"], config=loss,
+                                noise=noise)
 
 
 # ---------------------------------------------------------------- the loop
@@ -231,102 +236,90 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     networks: train these (e.g. to inspect them afterwards) instead of fresh ones.
     Returns a summary dict (final loss terms, frames/s, steps, resumed_from).
     """
-    from tqdm import tqdm
-
     rank, world = _distributed()
     device = select_device(run.device)
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
-    torch.manual_seed(run.seed)
-    nets = networks or build_networks(run.model)
-    if init_from is not None:
-        ckpt.load_weights(init_from, nets.depth, nets.pose)
-    nets.depth.to(device).train()
-    nets.pose.to(device).train()
-    depth_model, pose_model = nets.depth, nets.pose
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        depth_model, pose_model = DDP(nets.depth), DDP(nets.pose)
-    params = list(nets.depth.parameters()) + list(nets.pose.parameters())
-    optimizer = torch.optim.Adam(params, lr=run.lr)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=run.lr_step, gamma=run.lr_gamma)
-
-    split = cache.split("train")
-    batcher = Batcher(split, {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids, run.augment,
-                      use_twin=run.use_twin, cutoff_scale=run.cutoff_scale)
+    opt = _Optimisation.build(run, device, world, init_from, networks)
+    nets, params = opt.nets, opt.params
+    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
+                      run.augment, use_twin=run.use_twin, cutoff_scale=run.cutoff_scale)
     fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True) + _code_fingerprint()
                                   + (_folder_fingerprint(init_from) if init_from is not None else ""))
-    state_path = checkpoint_dir / ckpt.STATE_FILE
-    start, terms = 0, {}
-    state = ckpt.load_state(state_path)
-    if state is not None and state.get("fingerprint") == fingerprint:
-        nets.depth.load_state_dict(state["depth"])
-        nets.pose.load_state_dict(state["pose"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        start = int(state["step"])
-        terms = dict(state.get("terms", {}))
-    resumed_from = start
-    if on_start is not None and rank == 0:
-        on_start(start)
-
-    def save_checkpoint(step: int) -> None:
-        if rank == 0:
-            ckpt.save_state(state_path, {"step": step, "fingerprint": fingerprint, "terms": terms,
-                                         "depth": nets.depth.state_dict(), "pose": nets.pose.state_dict(),
-                                         "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()})
-
+    checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, fingerprint, writes=rank == 0)
     autocast = device.type == "cuda"
     per_rank = max(1, run.batch_size // world)
-    window_start, window_frames = time.perf_counter(), 0
-    run_start, run_frames = time.perf_counter(), 0
-    fps = float("nan")
-    bar = tqdm(range(start, run.steps), initial=start, total=run.steps, desc="train", unit="step",
-               mininterval=2, disable=not progress or rank != 0)
-    for step in bar:
+
+    def step_fn(step: int) -> dict:
         rows = batcher.indices(step, per_rank * world, run.seed)[rank * per_rank:(rank + 1) * per_rank]
         batch = {k: v.to(device, non_blocking=True)
                  for k, v in batcher.batch(step, per_rank, run.seed, rows, rank).items()}
         noise = torch.Generator().manual_seed(hash((run.seed, step)) & 0x7FFFFFFF)
-        out = training_losses(depth_model, pose_model, batch, run.loss, run.model, run.frame_ids, noise, autocast)
-        loss = out["loss"]
-        if not _all_ranks_finite(loss, world):
-            raise UwdepthError(f"step {step}: non-finite loss ({_format_terms(out)}); stopped, the last good "
-                               f"checkpoint (step {_saved_step(state_path)}) is kept in {state_path}")
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        out = training_losses(opt.depth_model, opt.pose_model, batch, run.loss, run.model, run.frame_ids, noise,
+                              autocast)
+        checkpoint.guard(step, _all_ranks_finite(out["loss"], world), "loss", out)
+        opt.optimizer.zero_grad(set_to_none=True)
+        out["loss"].backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
-        if not torch.isfinite(grad_norm):
-            raise UwdepthError(f"step {step}: non-finite gradients ({_format_terms(out)}); stopped, the last good "
-                               f"checkpoint (step {_saved_step(state_path)}) is kept in {state_path}")
-        optimizer.step()
-        scheduler.step()
-        window_frames += per_rank * world
-        run_frames += per_rank * world
-        done = step + 1
-        if done % run.log_every == 0 or done == run.steps:
-            elapsed = time.perf_counter() - window_start
-            fps = window_frames / elapsed if elapsed > 0 else float("nan")
-            window_start, window_frames = time.perf_counter(), 0
-            terms = {k: float(v.detach()) for k, v in out.items()}
-            if log is not None and rank == 0:
-                log(done, {**terms, "lr": optimizer.param_groups[0]["lr"], "frames_per_s": fps}, nets.depth)
-            bar.set_postfix(loss=f"{terms['loss']:.4f}", fps=f"{fps:.1f}")
-        if done % run.checkpoint_every == 0 and done < run.steps:
-            save_checkpoint(done)
-    bar.close()
-    run_seconds = time.perf_counter() - run_start
-    if run.steps > start:
-        save_checkpoint(run.steps)
-    if rank == 0:
+        checkpoint.guard(step, bool(torch.isfinite(grad_norm)), "gradients", out)
+        opt.optimizer.step()
+        opt.scheduler.step()
+        return {k: v.detach() for k, v in out.items()}
+
+    def log_step(step: int, metrics: dict) -> None:
+        log(step, {**metrics, "lr": opt.optimizer.param_groups[0]["lr"]}, nets.depth)
+
+    main = rank == 0
+    summary = resumable_loop(step_fn, Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world),
+                             checkpoint, opt.snapshot, opt.restore, log_step if log is not None and main else None,
+                             on_start if main else None, progress=progress and main)
+    if main:
         # The first scene's camera at training resolution: what predict falls back on.
         info = model_info(run.model, cache.height, cache.width, cache.manifest["intrinsics"][cache.scenes[0]])
         ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
-    mean_fps = run_frames / run_seconds if run_frames and run_seconds > 0 else float("nan")
-    return {"steps": run.steps, "resumed_from": resumed_from, "seconds": round(run_seconds, 1),
-            "frames_per_s": round(mean_fps, 2) if math.isfinite(mean_fps) else None,
-            "final": {k: round(v, 6) for k, v in terms.items()}, "world_size": world, "device": str(device)}
+    return {**summary, "world_size": world, "device": str(device)}
+
+
+@dataclass
+class _Optimisation:
+    """The networks a run trains (DDP-wrapped under torchrun), their Adam and its step schedule."""
+
+    nets: Networks
+    depth_model: torch.nn.Module
+    pose_model: torch.nn.Module
+    params: list
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+
+    @classmethod
+    def build(cls, run: RunConfig, device: torch.device, world: int, init_from: Path | None,
+              networks: Networks | None) -> "_Optimisation":
+        torch.manual_seed(run.seed)
+        nets = networks or build_networks(run.model)
+        if init_from is not None:
+            ckpt.load_weights(init_from, nets.depth, nets.pose)
+        nets.depth.to(device).train()
+        nets.pose.to(device).train()
+        depth_model, pose_model = nets.depth, nets.pose
+        if world > 1:
+            from torch.nn.parallel import DistributedDataParallel as DDP
+
+            depth_model, pose_model = DDP(nets.depth), DDP(nets.pose)
+        params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+        optimizer = torch.optim.Adam(params, lr=run.lr)
+        scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=run.lr_step, gamma=run.lr_gamma)
+        return cls(nets, depth_model, pose_model, params, optimizer, scheduler)
+
+    def snapshot(self) -> dict:
+        """What a checkpoint holds of the run beside its step."""
+        return {"depth": self.nets.depth.state_dict(), "pose": self.nets.pose.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
+
+    def restore(self, state: dict) -> None:
+        self.nets.depth.load_state_dict(state["depth"])
+        self.nets.pose.load_state_dict(state["pose"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
 
 
 def _all_ranks_finite(loss: torch.Tensor, world: int) -> bool:
@@ -349,12 +342,3 @@ def _folder_fingerprint(folder: Path) -> str:
     for path in sorted(Path(folder).glob("*.pth")):
         digest.update(path.read_bytes())
     return digest.hexdigest()
-
-
-def _format_terms(out: dict) -> str:
-    return ", ".join(f"{k}={float(v.detach()):.4g}" for k, v in out.items())
-
-
-def _saved_step(path: Path) -> str:
-    state = ckpt.load_state(path)
-    return str(state["step"]) if state else "none"

@@ -139,10 +139,10 @@ def cmd_evaluate(args) -> int:
     if (root / layout.DATASET_FILE).exists():
         _, scenes = layout.load_dataset(root)
     else:
-        from uwdepth.data.sources import FLSEA_CANYONS_INTRINSICS, _find_canyons_root
+        from uwdepth.data.sources import _find_canyons_root
 
         base = _find_canyons_root(root) / "canyons"
-        scenes = [layout.scan_scene(d.name, d / d.name, FLSEA_CANYONS_INTRINSICS, require_depth=True)
+        scenes = [layout.scan_scene(d.name, d / d.name, layout.FLSEA_CANYONS_INTRINSICS, require_depth=True)
                   for d in sorted(base.iterdir()) if (d / d.name / layout.IMAGE_DIR).is_dir()]
     scenes = [s for s in scenes if s.has_depth]
     if not scenes:
@@ -253,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.set_defaults(func=cmd_export)
 
     w = sub.add_parser("sweep", help="table and figure from finished `dvc exp` runs of a param sweep")
-    w.add_argument("--param", default="ablations.full.alpha")
+    w.add_argument("--param", default="ablations.full.loss.alpha")
     w.add_argument("--ablation", default="full")
     w.add_argument("--out", default="reports")
     w.set_defaults(func=cmd_sweep)

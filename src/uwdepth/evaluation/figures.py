@@ -1,0 +1,247 @@
+"""The report's figures: what the stage shows beside the tables, built from the pipeline's outputs.
+
+:func:`make_figures` reads the cache, the raw scenes and the evaluation outputs, and writes one
+PNG per figure; each returns its caption. The plotting helpers below it draw arrays only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import torch  # noqa: E402
+
+from uwdepth.atomic import atomic_write_with  # noqa: E402
+from uwdepth.config import HomomorphicConfig, LvwConfig, lvw_kernel_at, resolution_scale  # noqa: E402
+from uwdepth.data import augment, layout  # noqa: E402
+from uwdepth.data.cache import Cache, SplitCache  # noqa: E402
+from uwdepth.evaluation import frame_gap  # noqa: E402
+from uwdepth.evaluation.evaluate import load_test_frames, resize_to  # noqa: E402
+from uwdepth.method.losses import local_variation_weight  # noqa: E402
+from uwdepth.stats import pearson  # noqa: E402
+
+
+@dataclass(frozen=True)
+class FigureSettings:
+    """What the figures show, from the validated params.
+
+    seed: the seed whose predictions and curves are shown; rows: the ablations' names;
+    alpha, lvw: the shared loss's (for lvw.png); reference_width: the paper's frame width."""
+
+    seed: int
+    rows: tuple[str, ...]
+    preview_frames: int
+    max_frame_gap: int
+    bg_scenes: tuple[str, ...]
+    homomorphic: HomomorphicConfig
+    alpha: float
+    lvw: LvwConfig
+    reference_width: int
+
+
+@dataclass(frozen=True)
+class _TestView:
+    """The test frames the figures pick from: the cache split, the raw scenes and their ground truth."""
+
+    split: SplitCache
+    scenes: list
+    frames: list
+    picks: np.ndarray
+
+
+def make_figures(settings: FigureSettings, evals: dict[str, dict], folder: Path, cache_root: Path = Path("data/cache"),
+                 raw_root: Path = Path("data/raw"), eval_root: Path = Path("data/eval"),
+                 curves_root: Path = Path("reports/train")) -> dict[str, str]:
+    """Write every figure into folder; returns {figure name: caption}. evals: evaluated rows by name."""
+    cache = Cache(cache_root, verify=False)
+    _, scenes = layout.load_dataset(raw_root)
+    test = cache.split("test")
+    picks = np.linspace(0, len(test.ids) - 1, num=min(settings.preview_frames, len(test.ids))).astype(int)
+    view = _TestView(test, scenes, load_test_frames(scenes, test.ids, list(settings.bg_scenes)), picks)
+    captions = {"qualitative": _qualitative(view, settings.seed, evals, eval_root, folder),
+                "background_masks": _background_masks(view, folder),
+                "homomorphic": _homomorphic(view, cache.width, cache.height, settings, folder),
+                "ulap_scatter": _ulap_scatter(view, cache.width, cache.height, folder)}
+    captions.update(_frame_gap_and_lvw(scenes, settings, folder))
+    curves = _training_curves(settings, curves_root, folder)
+    if curves:
+        captions["training_curves"] = curves
+    return captions
+
+
+def _qualitative(view: _TestView, seed: int, evals: dict, eval_root: Path, folder: Path) -> str:
+    gts = [view.frames[i].gt for i in view.picks]
+    rgbs = [np.asarray(view.split.frames[i]) for i in view.picks]
+    methods = [m for m in ("baseline", "full", "uwnet") if m in evals and "mean" in evals[m]]
+    preds = {}
+    for m in methods:
+        disp = np.load(Path(eval_root) / m / f"disp_s{0 if m == 'uwnet' else seed}.npy").astype(np.float32)
+        preds[m] = [resize_to(1.0 / disp[i], gts[k].shape) for k, i in enumerate(view.picks)]
+    figure_qualitative(rgbs, gts, preds, folder / "qualitative.png")
+    return ("Test frames: input, ground truth (white = no ground truth: open water), and the median-scaled depth of "
+            f"{', '.join(methods)} (seed {seed}), on one colour scale.")
+
+
+def _background_masks(view: _TestView, folder: Path) -> str:
+    panels = []
+    for i in view.picks:
+        frame = view.frames[i]
+        overlay = np.asarray(view.split.frames[i]).copy()
+        if frame.background is not None:
+            bg = resize_to(frame.background.astype(np.float32), overlay.shape[:2]) > 0.5
+            overlay[bg] = (0.5 * overlay[bg] + [0, 0, 127]).astype(np.uint8)
+        panels.append((frame.id.split("/")[0], overlay, None))
+    figure_panels(panels, folder / "background_masks.png")
+    return ("Open-water pixels used by BGerror and bg_ratio (tinted blue): the background mask minus the dilated "
+            "ground-truth region.")
+
+
+def _homomorphic(view: _TestView, width: int, height: int, settings: FigureSettings, folder: Path) -> str:
+    hom = settings.homomorphic
+    low, high = augment.cutoff_span(hom.variant, tuple(hom.cutoff_range),
+                                    resolution_scale(settings.reference_width, width))
+    rgb = np.asarray(view.split.frames[view.picks[0]])
+    cutoffs = [0.0, *np.round(np.linspace(max(low, high / 8), high, 4), 1)]
+    figure_panels([(f"F0 = {c:g}", augment.homomorphic_filter(rgb, c, hom.order, hom.variant), None)
+                   for c in cutoffs], folder / "homomorphic.png")
+    return (f"Homomorphic filtering ({hom.variant} variant) of a {width}x{height} training frame at cutoffs across "
+            f"the range training draws from, F0 in [{low:g}, {high:g}] cycles per frame: the paper's range scaled by "
+            f"{width}/{settings.reference_width}. F0 = 0 is the original.")
+
+
+def _ulap_scatter(view: _TestView, width: int, height: int, folder: Path) -> str:
+    priors, depths = [], []
+    for k in range(len(view.split.ids)):
+        gt = resize_to(view.frames[k].gt, (height, width))
+        valid = gt > 0
+        priors.append(np.asarray(view.split.prior[k], np.float32)[valid])
+        depths.append(gt[valid])
+    prior, depth = np.concatenate(priors), np.concatenate(depths)
+    figure_ulap_scatter(prior, depth, pearson(prior, depth), folder / "ulap_scatter.png")
+    return "The ULAP cue against ground-truth depth on the test split (the paper: r = 0.46 on FLSea)."
+
+
+def _frame_gap_and_lvw(scenes: list, settings: FigureSettings, folder: Path) -> dict[str, str]:
+    """frame_gap.png and lvw.png, on the first scene with an in-air twin and true poses (none: no figures)."""
+    scene = next((s for s in scenes if s.twin_root is not None and (s.root / "poses.txt").exists()), None)
+    if scene is None:
+        return {}
+    gaps = frame_gap.frame_gap_errors(scene, settings.max_frame_gap)
+    figure_frame_gap(gaps["gaps"], gaps["underwater"], gaps["in_air"], folder / "frame_gap.png")
+    captions = {"frame_gap": (f"Photometric error of warping with the true depth and pose, {scene.name}, over pixels "
+                              "that stay in view, mean of 8 frame pairs per gap. Measured (underwater vs in air): "
+                              + ", ".join(f"gap {g}: {u:.3f} vs {a:.3f}" for g, u, a in
+                                          zip(gaps["gaps"], gaps["underwater"], gaps["in_air"])) + ".")}
+    frame = frame_gap.most_background_frame(scene)
+    tgt, err, _ = frame_gap.true_geometry_reprojection(scene, frame, frame + 1, settings.alpha)
+    lvw = settings.lvw
+    kernel = lvw_kernel_at(lvw.kernel, resolution_scale(settings.reference_width, tgt.shape[1]))
+    weight = local_variation_weight(torch.from_numpy(tgt).permute(2, 0, 1)[None], kernel, lvw.normalize)[0, 0].numpy()
+    figure_panels([("scene", tgt, None), ("reprojection error", err, "magma"),
+                   (f"LVW {kernel}x{kernel} (normalised)", weight, "gray"), ("weighted error", err * weight, "magma")],
+                  folder / "lvw.png")
+    captions["lvw"] = (f"LVW on a {tgt.shape[1]}x{tgt.shape[0]} frame: its reprojection error from the next frame with "
+                       f"the true geometry, the normalised local variance over {kernel}x{kernel} windows (the paper's "
+                       f"{lvw.kernel}x{lvw.kernel} at {settings.reference_width} px wide, scaled) and the weighted "
+                       "error: open water is down-weighted.")
+    return captions
+
+
+def _training_curves(settings: FigureSettings, curves_root: Path, folder: Path) -> str | None:
+    runs = {"pretrain in air": "pretrain/in_air", "pretrain underwater": "pretrain/underwater",
+            **{name: f"{name}/s{settings.seed}" for name in settings.rows}}
+    curves = {}
+    for label, run in runs.items():
+        tsv = Path(curves_root) / run / "plots" / "metrics" / "loss.tsv"
+        if tsv.exists():
+            curves[label] = pd.read_csv(tsv, sep="\t")
+    if not curves:
+        return None
+    figure_training_curves(curves, folder / "training_curves.png")
+    return (f"Total training loss against step: the shared start's two phases and every row (seed {settings.seed}); "
+            "each starts its step count at 0.")
+
+
+# ---------------------------------------------------------------- plots
+def save_figure(fig, path: Path) -> None:
+    try:
+        atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
+    finally:
+        plt.close(fig)
+
+
+def figure_qualitative(rgbs, gts, predictions: dict[str, list[np.ndarray]], path: Path) -> None:
+    """Rows of test frames: input, ground truth, then each method's median-scaled depth, one colour scale."""
+    vmax = float(np.percentile(np.concatenate([g[g > 0] for g in gts]), 98))
+    cols = 2 + len(predictions)
+    fig, axes = plt.subplots(len(rgbs), cols, figsize=(2.6 * cols, 1.8 * len(rgbs)), squeeze=False)
+    for i, (rgb, gt) in enumerate(zip(rgbs, gts)):
+        panels = [("input", rgb, None), ("ground truth", np.where(gt > 0, gt, np.nan), "depth")]
+        for name, preds in predictions.items():
+            pred = preds[i]
+            scale = np.median(gt[gt > 0]) / np.median(pred[gt > 0]) if (gt > 0).any() else 1.0
+            panels.append((name, pred * scale, "depth"))
+        for ax, (title, img, kind) in zip(axes[i], panels):
+            if kind is None:
+                ax.imshow(img)
+            else:
+                im = ax.imshow(img, cmap="magma_r", vmin=0, vmax=vmax)
+            ax.set_axis_off()
+            if i == 0:
+                ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=axes, shrink=0.6, label="depth (m, median-scaled)")
+    save_figure(fig, path)
+
+
+def figure_panels(panels: list[tuple[str, np.ndarray, str | None]], path: Path, ncols: int | None = None) -> None:
+    """A row (or grid) of titled images; cmap None for RGB."""
+    n = len(panels)
+    ncols = ncols or n
+    nrows = math.ceil(n / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(2.8 * ncols, 2.0 * nrows), squeeze=False)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    for ax, (title, img, cmap) in zip(axes.ravel(), panels):
+        ax.imshow(img, cmap=cmap)
+        ax.set_title(title, fontsize=9)
+    save_figure(fig, path)
+
+
+def figure_ulap_scatter(prior: np.ndarray, depth: np.ndarray, r: float, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(4.2, 3.4))
+    hb = ax.hexbin(prior, depth, gridsize=50, bins="log", cmap="viridis", mincnt=1)
+    fig.colorbar(hb, ax=ax, label="pixels (log)")
+    ax.set_xlabel("ULAP cue u = max(B,G) - R")
+    ax.set_ylabel("ground-truth depth (m)")
+    ax.set_title(f"ULAP vs depth, Pearson r = {r:.2f}", fontsize=10)
+    save_figure(fig, path)
+
+
+def figure_frame_gap(gaps: list[int], underwater: list[float], in_air: list[float], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(4.2, 3.2))
+    ax.plot(gaps, underwater, "o-", label="underwater")
+    ax.plot(gaps, in_air, "s-", label="in-air twin")
+    ax.set_xlabel("frame gap")
+    ax.set_ylabel("photometric reprojection error")
+    ax.set_title("Reprojection error with true geometry", fontsize=10)
+    ax.legend()
+    save_figure(fig, path)
+
+
+def figure_training_curves(curves: dict[str, pd.DataFrame], path: Path, column: str = "loss") -> None:
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for name, df in curves.items():
+        ax.plot(df["step"], df[column], label=name, lw=1.2)
+    ax.set_xlabel("step")
+    ax.set_ylabel(column)
+    ax.set_yscale("log")
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title("Training loss of every ablation", fontsize=10)
+    save_figure(fig, path)

@@ -1,0 +1,108 @@
+"""The benchmark's report: reports/bench.md from the measurements in reports/bench.json."""
+
+from __future__ import annotations
+
+from uwdepth.tools.bench.measure import FLSEA_TRAIN_FRAMES, GPU_SUSTAINED_TFLOP_S, PAPER_EPOCHS, projection
+
+
+def _mb(value) -> str:
+    return "n/a" if value is None else f"{value:.0f} MB"
+
+
+def _target(value: float, target: float, higher=True) -> str:
+    met = value >= target if higher else value <= target
+    return f"{'met' if met else 'NOT met'} (target {'>=' if higher else '<='} {target:g})"
+
+
+def bench_markdown(results: dict) -> str:
+    """The whole report: the machine, one table row per measurement, the profile and stage times."""
+    host = results["machine"]
+    lines = ["# Benchmark", "", f"Machine: {host['cores']} cores, {host['cpu']}, torch {host['torch']}, "
+             f"{host['threads']} threads" + (f", GPU {host['gpu']}" if "gpu" in host else ", no GPU") + ".", "",
+             "| what | measured | target |", "|---|---|---|"]
+    lines += _training_rows(results)
+    lines += _data_and_inference_rows(results["data"], results["inference"])
+    lines += _pipeline_rows(results["dvc"], results["end_to_end"])
+    lines += _paper_size_rows(results.get("paper_640x480"), results["train_paper"])
+    if "gpu" in results:
+        lines += ["", f"GPU: {results['gpu']['note']}."]
+    lines += ["", f"Peak RSS of the benchmark process: {results['peak_rss_mb']:.0f} MB.", "",
+              "Where a default training step spends its CPU time (self time, top ops):", "",
+              "| op | share |", "|---|---|"]
+    lines += [f"| `{op['op']}` | {op['share_%']}% |" for op in results["train_default"]["profile"]]
+    stages = results["end_to_end"].get("stages")
+    if stages:
+        lines += ["", "End-to-end time per stage:", "", "| stage | seconds |", "|---|---|"]
+        lines += [f"| {name} | {seconds:.0f} |" for name, seconds in stages.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _training_rows(results: dict) -> list[str]:
+    lines = []
+    matmul = results["matmul_gflop_s"]
+    for label, step in (("default", results["train_default"]), ("paper config", results["train_paper"])):
+        rss = step["peak_rss_mb"]
+        lines.append(f"| training step, {label} ({step['encoder']}+{step['decoder']} x{step['width_multiplier']}, "
+                     f"{step['width']}x{step['height']}, batch {step['batch']}) | {step['project_frames_per_s']:.1f} "
+                     f"frames/s vs {step['reference_frames_per_s']:.1f} eager reference = **{step['speedup']:.2f}x**; "
+                     f"loss diff {step['loss_abs_diff']:.1e}; peak RSS {_mb(rss['project'])} vs "
+                     f"{_mb(rss['reference'])} | " + (_target(step["speedup"], 1.5) if label == "default" else "-") + " |")
+        lines.append(f"| achieved compute, {label} | {step['achieved_gflop_s']:.1f} GFLOP/s = "
+                     f"{100 * step['achieved_gflop_s'] / matmul:.1f}% of dense matmul ({matmul:.1f} GFLOP/s) | - |")
+    return lines
+
+
+def _data_and_inference_rows(data: dict, inference: dict) -> list[str]:
+    lines = [f"| loader from the cache | {data['loader_frames_per_s']:.0f} frames/s = "
+             f"{data['loader_vs_training']:.0f}x the training step | {_target(data['loader_vs_training'], 10)} |",
+             f"| homomorphic filter | {data['homomorphic_project_frames_per_s']:.0f} vs "
+             f"{data['homomorphic_straightforward_frames_per_s']:.0f} frames/s straightforward = "
+             f"**{data['homomorphic_speedup']:.1f}x**; max diff {data['homomorphic_max_abs_diff_uint8']} (uint8 levels) "
+             f"| {_target(data['homomorphic_speedup'], 5)} |"]
+    for batch, speed in inference.items():
+        lines.append(f"| inference {batch}, default model | eager {speed['eager_frames_per_s']:.0f} frames/s, "
+                     f"ONNX Runtime {speed['onnx_frames_per_s']:.0f} frames/s | "
+                     + (_target(speed['eager_frames_per_s'], 30) if batch == "batch1" else "-") + " |")
+    return lines
+
+
+def _pipeline_rows(dvc: dict, end_to_end: dict) -> list[str]:
+    lines = []
+    if "note" in dvc:
+        lines.append(f"| `dvc repro` overhead | not measured: {dvc['note']} | - |")
+    if "noop_repro_s" in dvc:
+        lines.append(f"| no-op `dvc repro` | {dvc['noop_repro_s']:.2f} s | {_target(dvc['noop_repro_s'], 2, False)} |")
+    if "report_params_repro_s" in dvc:
+        lines.append(f"| `dvc repro` after touching only `report` params | {dvc['report_params_repro_s']:.1f} s, re-ran "
+                     f"{', '.join(dvc['report_params_reran']) or 'nothing'} | - |")
+    if "total_s" in end_to_end:
+        minutes = end_to_end["total_s"] / 60
+        lines.append(f"| end to end `dvc repro` from a clean data/ | {minutes:.1f} min "
+                     f"(measured {end_to_end.get('when', '?')}) | {_target(minutes, 60, False)} |")
+    return lines
+
+
+def _paper_size_rows(paper: dict | None, counted: dict) -> list[str]:
+    """The paper configuration at 640x480 as measured, and its GPU projection from the FLOPs counted
+    at the benchmark's smaller size (scaled by pixels and batch)."""
+    if not paper:
+        return []
+    if not paper.get("batch"):
+        return [f"| paper configuration at 640x480 | no batch of {paper['did_not_fit']} fit in {paper['limit_gb']} GB | - |"]
+    refused = (f" ({', '.join(map(str, paper['did_not_fit']))} did not fit in {paper['limit_gb']} GB)"
+               if paper["did_not_fit"] else "")
+    cpu_hours = projection(paper["frames_per_s"])["hours"]
+    lines = [f"| paper configuration at {paper['width']}x{paper['height']} (HRNet-18 + DiffNet x1.0), batch "
+             f"{paper['batch']}{refused} | {paper['seconds_per_step']:.1f} s per step, {paper['frames_per_s']:.2f} "
+             f"frames/s, peak RSS {_mb(paper['peak_rss_mb'])}; the paper's FLSea training ({FLSEA_TRAIN_FRAMES} frames "
+             f"x {PAPER_EPOCHS} epochs) would take **{cpu_hours:.0f} hours** here | - |"]
+    step_tflop = (counted["gflops_per_step"] / 1e3 * (paper["width"] * paper["height"])
+                  / (counted["width"] * counted["height"]) * paper["batch"] / counted["batch"])
+    steps = FLSEA_TRAIN_FRAMES * PAPER_EPOCHS / paper["batch"]
+    hours = {rate: steps * step_tflop / rate / 3600 for rate in GPU_SUSTAINED_TFLOP_S}
+    lines.append(f"| paper configuration on a GPU: a projection, not a measurement | {step_tflop:.2f} TFLOP per step "
+                 f"(counted at {counted['width']}x{counted['height']}, scaled by pixels); at an assumed sustained "
+                 + " or ".join(f"{rate} TFLOP/s {h:.1f} h" for rate, h in hours.items())
+                 + " for the FLSea training; a lower bound, since memory-bound ops (warping, pooling, loading) "
+                   "are not counted | - |")
+    return lines

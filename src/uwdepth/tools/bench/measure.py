@@ -1,0 +1,280 @@
+"""The benchmark's measurements: training, data, inference and the machine, each side by side in
+this one process, alternating, so that machine drift cancels."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig
+from uwdepth.data import augment
+from uwdepth.method.train import Batcher, training_losses
+from uwdepth.models.build import build_networks
+from uwdepth.tools.bench.reference import reference_losses, straightforward_homomorphic
+
+# The loss every training measurement runs: the full method at the paper's 25x25 LVW window.
+BENCH_LOSS = LossConfig(automask=True, lvw=LvwConfig(enabled=True), corr=CorrConfig(enabled=True))
+
+
+def _synthetic_batch(batch_size, height, width, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    frames = torch.rand(batch_size, 3, 3, height, width, generator=g)
+    K = torch.eye(4).repeat(batch_size, 1, 1)
+    K[:, 0, 0] = K[:, 1, 1] = 1.2 * width
+    K[:, 0, 2], K[:, 1, 2] = width / 2, height / 2
+    return {"inputs": frames, "targets": frames, "prior": torch.rand(batch_size, 1, height, width, generator=g),
+            "K": K, "inv_K": torch.linalg.inv(K)}
+
+
+def _alternate(fns: dict, rounds: int, warmup: int = 2) -> dict[str, float]:
+    """Median seconds per call of each function, calls interleaved round by round."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times = {k: [] for k in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+@torch.no_grad()
+def _both_losses(nets, batch: dict, model: ModelConfig, frame_ids, noise) -> tuple[float, float]:
+    """The project's and the reference's loss of one batch, without gradients."""
+    gen = torch.Generator().manual_seed(1)
+    ours = float(training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, gen)["loss"])
+    return ours, float(reference_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, noise))
+
+
+def bench_training(model: ModelConfig, height: int, width: int, batch_size: int, rounds: int,
+                   probe: str | None = None) -> dict:
+    frame_ids = (0, -1, 1)
+    from uwdepth.device import select_device
+
+    device = select_device("auto")
+    bf16 = device.type == "cuda"  # the pipeline's autocast on GPU
+    torch.manual_seed(0)
+    nets = build_networks(model)
+    nets.depth.to(device)
+    nets.pose.to(device)
+    batch = {k: v.to(device) for k, v in _synthetic_batch(batch_size, height, width).items()}
+    noise = (torch.randn(2, batch_size, 1, height, width, generator=torch.Generator().manual_seed(1)) * 1e-5).to(device)
+    params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+
+    def sync():
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    def project_step():
+        gen = torch.Generator().manual_seed(1)
+        loss = training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, gen, autocast=bf16)["loss"]
+        loss.backward()
+        for p in params:
+            p.grad = None
+        sync()
+        return loss
+
+    def reference_step():
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            loss = reference_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, noise)
+        loss.float().backward()
+        for p in params:
+            p.grad = None
+        sync()
+        return loss
+
+    ours, ref = _both_losses(nets, batch, model, frame_ids, noise)
+    if probe is not None:  # a child process measuring one side's peak memory
+        for _ in range(3):
+            (project_step if probe == "project" else reference_step)()
+        return {"peak_rss_mb": peak_rss_mb()}
+    seconds = _alternate({"project": project_step, "reference": reference_step}, rounds)
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        project_step()
+    flops = counter.get_total_flops()
+    profile = _profile(project_step)
+    return {"device": str(device), "bf16_autocast": bf16, "height": height, "width": width, "batch": batch_size,
+            "encoder": model.encoder,
+            "decoder": model.decoder, "width_multiplier": model.width,
+            "project_frames_per_s": batch_size / seconds["project"],
+            "reference_frames_per_s": batch_size / seconds["reference"],
+            "speedup": seconds["reference"] / seconds["project"],
+            "loss_project": ours, "loss_reference": ref, "loss_abs_diff": abs(ours - ref),
+            "gflops_per_step": flops / 1e9, "achieved_gflop_s": flops / 1e9 / seconds["project"],
+            "profile": profile}
+
+
+# The paper's training set: FLSea canyons minus each scene's last 200 frames (test 150 + val 50), Horse Canyon whole.
+FLSEA_TRAIN_FRAMES = 2751 + 2651 + 932 + 2444
+PAPER_EPOCHS = 20  # Monodepth2's default schedule, which the authors' fork keeps
+GPU_SUSTAINED_TFLOP_S = (25, 100)  # assumed rates for the GPU projection (no GPU here to measure one)
+MEMORY_LIMIT_GB = 22  # a probe stops at this address-space limit instead of swapping a 24 GiB machine
+
+
+def paper_size_step(height: int = 480, width: int = 640, batches=(8, 4, 2, 1), limit_gb: float = MEMORY_LIMIT_GB) -> dict:
+    """Forward and backward of the paper configuration (HRNet-18 + DiffNet decoder, full width) at its
+    640x480 input: the largest batch of `batches` whose step fits under limit_gb, each tried in a
+    fresh process. Returns seconds per step, peak RSS and the batches that did not fit."""
+    refused = []
+    for batch in batches:
+        result = subprocess.run([sys.executable, "-m", "uwdepth.tools.bench", "--paper-probe", str(height), str(width),
+                                 str(batch), str(limit_gb)], capture_output=True, text=True, timeout=3600)
+        if result.returncode == 0:
+            probe = json.loads(result.stdout.strip().splitlines()[-1])
+            return {**probe, "batch": batch, "did_not_fit": refused, "limit_gb": limit_gb}
+        refused.append(batch)
+    return {"batch": None, "did_not_fit": refused, "limit_gb": limit_gb}
+
+
+def paper_probe(height: int, width: int, batch: int, limit_gb: float) -> dict:
+    """One child's measurement: two timed steps after one warm-up, under an address-space limit."""
+    resource.setrlimit(resource.RLIMIT_AS, (int(limit_gb * 2**30), resource.RLIM_INFINITY))
+    model = ModelConfig(encoder="hrnet18", decoder="diffnet", width=1.0, pose_width=1.0)
+    nets = build_networks(model)
+    data = _synthetic_batch(batch, height, width)
+    params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+    times = []
+    for k in range(3):
+        start = time.perf_counter()
+        loss = training_losses(nets.depth, nets.pose, data, BENCH_LOSS, model, (0, -1, 1),
+                               torch.Generator().manual_seed(k))["loss"]
+        loss.backward()
+        for p in params:
+            p.grad = None
+        times.append(time.perf_counter() - start)
+    step = float(np.median(times[1:]))
+    return {"seconds_per_step": step, "frames_per_s": batch / step, "peak_rss_mb": peak_rss_mb(),
+            "height": height, "width": width}
+
+
+def projection(frames_per_s: float, frames: int = FLSEA_TRAIN_FRAMES, epochs: int = PAPER_EPOCHS) -> dict:
+    """Hours for the paper's full FLSea training at a measured training speed."""
+    return {"frames": frames, "epochs": epochs, "hours": frames * epochs / frames_per_s / 3600}
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory. VmHWM, unlike ru_maxrss, is not inherited across fork+exec."""
+    try:
+        line = next(l for l in Path("/proc/self/status").read_text().splitlines() if l.startswith("VmHWM:"))
+        return int(line.split()[1]) / 1024
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def peak_rss_per_side(config: str, height: int, width: int, batch_size: int) -> dict[str, float]:
+    """Peak RSS (MB) of 3 training steps of each side, each in a fresh process (peak memory
+    cannot be told apart inside one process)."""
+    out = {}
+    for side in ("project", "reference"):
+        result = subprocess.run([sys.executable, "-m", "uwdepth.tools.bench", "--rss-probe", side, "--probe-config", config,
+                                 "--probe-size", str(height), str(width), str(batch_size)],
+                                capture_output=True, text=True, timeout=600)
+        out[side] = json.loads(result.stdout.strip().splitlines()[-1])["peak_rss_mb"] if result.returncode == 0 else None
+    return out
+
+
+def _profile(step, rows: int = 8) -> list[dict]:
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step()
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events) or 1
+    return [{"op": e.key, "share_%": round(100 * e.self_cpu_time_total / total, 1)} for e in events[:rows]]
+
+
+def matmul_gflops(n: int = 1024, seconds: float = 1.5) -> float:
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    a @ b
+    runs, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        a @ b
+        runs += 1
+    return 2 * n**3 * runs / (time.perf_counter() - start) / 1e9
+
+
+def bench_data(height: int, width: int, batch_size: int, rounds: int) -> dict:
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 255, (600, height, width, 3), dtype=np.uint8)
+    cutoff = 120 * width / 968
+    fast = augment.homomorphic_filter(frames[0], cutoff)
+    slow = straightforward_homomorphic(frames[0], cutoff)
+    max_diff = int(np.abs(fast.astype(int) - slow.astype(int)).max())
+    chunk = 64  # as the preprocess stage calls it
+    cutoffs = np.full(chunk, cutoff)
+    batched = augment.homomorphic_filter_batch(frames[:chunk], cutoffs)
+    max_diff = max(max_diff, max(int(np.abs(batched[i].astype(int) - straightforward_homomorphic(frames[i], cutoff)
+                                            .astype(int)).max()) for i in range(chunk)))
+    per_frame = _alternate({"project": lambda: augment.homomorphic_filter_batch(frames[:chunk], cutoffs),
+                            "straightforward": lambda: [straightforward_homomorphic(f, cutoff) for f in frames[:chunk]]},
+                           max(2, rounds // 2))
+    seconds = {k: v / chunk for k, v in per_frame.items()}
+
+    from uwdepth.data.cache import SplitCache
+
+    ids = [f"s/{i:05d}" for i in range(len(frames))]
+    split = SplitCache(ids=ids, frames=frames, prior=np.zeros(frames.shape[:3], np.float16),
+                       scene=np.zeros(len(frames), np.int16), twin=None,
+                       homomorphic=np.stack([frames, frames]))
+    cfg = AugmentConfig()
+    batcher = Batcher(split, {0: np.array([[100, 0, width / 2], [0, 100, height / 2], [0, 0, 1]])}, (0, -1, 1), cfg)
+    step = iter(range(10**9))
+    loader = _alternate({"loader": lambda: batcher.batch(next(step), batch_size, 0)}, rounds * 5)["loader"]
+    return {"homomorphic_project_frames_per_s": 1 / seconds["project"],
+            "homomorphic_straightforward_frames_per_s": 1 / seconds["straightforward"],
+            "homomorphic_speedup": seconds["straightforward"] / seconds["project"],
+            "homomorphic_max_abs_diff_uint8": max_diff, "loader_frames_per_s": batch_size / loader}
+
+
+def bench_inference(model: ModelConfig, height: int, width: int, rounds: int, workdir: Path) -> dict:
+    from uwdepth.models.build import model_info
+    from uwdepth.models.checkpoint import save_weights
+    from uwdepth.tools.export import export_model
+
+    torch.manual_seed(0)
+    nets = build_networks(model)
+    folder = workdir / "model"
+    save_weights(folder, nets.depth, None, model_info(model, height, width))
+    export_model(folder, workdir / "export")
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(workdir / "export" / "depth.onnx"), providers=["CPUExecutionProvider"])
+    net = nets.depth.eval()
+    out = {}
+    for b in (1, 8):
+        x = torch.rand(b, 3, height, width)
+        xn = x.numpy()
+
+        def eager():
+            with torch.no_grad():
+                net(x)
+
+        seconds = _alternate({"eager": eager, "onnx": lambda: session.run(None, {"image": xn})}, rounds * 3)
+        out[f"batch{b}"] = {"eager_frames_per_s": b / seconds["eager"], "onnx_frames_per_s": b / seconds["onnx"]}
+    return out
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    info = {"cores": os.cpu_count(), "cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads()}
+    if torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
