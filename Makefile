@@ -19,7 +19,9 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
+# params.yaml is checked before DVC runs anything: DVC itself runs no stage command with a name from it.
 repro: setup
+	$(BIN)/python -m uwdepth.config params.yaml
 	$(BIN)/dvc repro
 
 test: setup

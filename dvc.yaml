@@ -6,6 +6,9 @@ stages:
     cmd: python stages/download_split.py
     deps:
       - stages/download_split.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/config.py
       - src/uwdepth/stats.py
@@ -34,6 +37,9 @@ stages:
     cmd: python stages/preprocess.py
     deps:
       - stages/preprocess.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/config.py
       - src/uwdepth/data/__init__.py
@@ -56,6 +62,9 @@ stages:
     cmd: python stages/pretrain.py
     deps:
       - stages/pretrain.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/codebase.py
       - src/uwdepth/config.py
@@ -88,9 +97,12 @@ stages:
   train:
     foreach: ${ablations}
     do:
-      cmd: python stages/train.py --ablation ${key}
+      cmd: python stages/train.py         # the row comes from DVC_STAGE (train@<row>), never the shell
       deps:
         - stages/train.py
+        - src/uwdepth/atomic.py
+        - src/uwdepth/data/image_size.py
+        - src/uwdepth/textfiles.py
         - src/uwdepth/checksum.py
         - src/uwdepth/codebase.py
         - src/uwdepth/config.py
@@ -124,6 +136,9 @@ stages:
     cmd: python stages/evaluate.py --priors
     deps:
       - stages/evaluate.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/config.py
       - src/uwdepth/device.py
@@ -152,6 +167,9 @@ stages:
     cmd: python stages/evaluate.py --start
     deps:
       - stages/evaluate.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/config.py
       - src/uwdepth/device.py
@@ -180,9 +198,12 @@ stages:
   evaluate:
     foreach: ${ablations}
     do:
-      cmd: python stages/evaluate.py --ablation ${key}
+      cmd: python stages/evaluate.py      # the row comes from DVC_STAGE (evaluate@<row>)
       deps:
         - stages/evaluate.py
+        - src/uwdepth/atomic.py
+        - src/uwdepth/data/image_size.py
+        - src/uwdepth/textfiles.py
         - src/uwdepth/checksum.py
         - src/uwdepth/config.py
         - src/uwdepth/device.py
@@ -213,6 +234,9 @@ stages:
     cmd: python stages/train_uwnet.py
     deps:
       - stages/train_uwnet.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/codebase.py
       - src/uwdepth/config.py
@@ -241,6 +265,9 @@ stages:
     cmd: python stages/evaluate_uwnet.py
     deps:
       - stages/evaluate_uwnet.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/codebase.py
       - src/uwdepth/config.py
@@ -273,6 +300,9 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
+      - src/uwdepth/atomic.py
+      - src/uwdepth/data/image_size.py
+      - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/config.py
       - src/uwdepth/stats.py

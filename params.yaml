@@ -34,6 +34,7 @@ data:
     every: 1
     max_frames: null
   motion_target_px: 3.0
+  max_pixels: 50000000
 preprocess:
   width: 96
   height: 64

@@ -43,6 +43,7 @@ data:
     every: 1                 # frame step; auto: chosen from measured motion
     max_frames: null
   motion_target_px: 3.0      # every: auto aims at this median flow at the training size
+  max_pixels: 50000000       # an image (or video frame) declaring more pixels is refused before it is decoded
 
 preprocess:
   width: ???

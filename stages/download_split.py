@@ -13,6 +13,7 @@ RAW, SPLITS, DOWNLOADS, REPORT = Path("data/raw"), Path("data/splits"), Path("da
 
 def main(argv=None):
     params = load_params()
+    layout.set_max_pixels(params.data.max_pixels)
     cfg = params.data
     train_size = (params.preprocess.width, params.preprocess.height)
     with stage_outputs() as out:

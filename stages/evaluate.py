@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from uwdepth.atomic import stage_outputs
-from uwdepth.config import load_params
+from uwdepth.config import load_params, stage_row
 from uwdepth.data import layout
 from uwdepth.data.cache import Cache
 from uwdepth.device import select_device
@@ -20,14 +20,17 @@ START = Path("data/models/pretrain")
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
-    group = parser.add_mutually_exclusive_group(required=True)
-    group.add_argument("--ablation")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--ablation", help="the row to evaluate (default: the one in DVC_STAGE, evaluate@<row>)")
     group.add_argument("--priors", action="store_true", help="evaluate the non-learned baselines")
     group.add_argument("--start", action="store_true", help="evaluate the start the rows share (pretrain)")
     args = parser.parse_args(argv)
     params = load_params()
+    layout.set_max_pixels(params.data.max_pixels)
     cfg = params.eval
-    name = "priors" if args.priors else "start" if args.start else args.ablation
+    name = "priors" if args.priors else "start" if args.start else stage_row(args.ablation, "evaluate")
+    if not (args.priors or args.start):
+        params.ablation(name)  # an existing row
     report, details = Path("reports/eval") / f"{name}.json", Path("data/eval") / name
     cache = Cache("data/cache")
     with stage_outputs() as out:

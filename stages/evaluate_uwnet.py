@@ -24,6 +24,7 @@ MODEL, REPORT, DETAILS = Path("data/models/uwnet"), Path("reports/eval/uwnet.jso
 
 def main(argv=None):
     params = load_params()
+    layout.set_max_pixels(params.data.max_pixels)
     cfg = params.eval
     cache = Cache("data/cache")
     with stage_outputs() as out:

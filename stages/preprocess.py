@@ -17,6 +17,7 @@ CACHE, SUMMARY = Path("data/cache"), Path("reports/preprocess.json")
 
 def main(argv=None):
     params = load_params()
+    layout.set_max_pixels(params.data.max_pixels)
     _, scenes = layout.load_dataset("data/raw")
     splits = {name: layout.read_split("data/splits", name) for name in layout.SPLITS}
     scale = resolution_scale(params.preprocess.reference_width, params.preprocess.width)

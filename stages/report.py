@@ -8,6 +8,7 @@ import pandas as pd
 
 from uwdepth.atomic import stage_outputs
 from uwdepth.config import Params, load_params
+from uwdepth.data import layout
 from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.evaluation import claims as verdicts
 from uwdepth.evaluation import report
@@ -37,6 +38,7 @@ def _per_frame(name: str) -> pd.DataFrame:
 
 def main(argv=None):
     params = load_params()
+    layout.set_max_pixels(params.data.max_pixels)
     evals = {name: _json(REPORTS / "eval" / f"{name}.json") for name in params.ablations}
     priors = _json(REPORTS / "eval" / "priors.json")
     uwnet = _json(REPORTS / "eval" / "uwnet.json")

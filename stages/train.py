@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from uwdepth.config import load_params, resolution_scale
+from uwdepth.config import load_params, resolution_scale, stage_row
 from uwdepth.data.augment import cutoff_span
 from uwdepth.data.cache import Cache
 from uwdepth.device import select_device
@@ -17,10 +17,11 @@ from uwdepth.method.train import RunConfig
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--ablation", required=True)
+    parser.add_argument("--ablation", help="the row to train (default: the one in DVC_STAGE, train@<row>)")
     args = parser.parse_args(argv)
     params = load_params()
-    loss, augment = params.ablation(args.ablation)
+    name = stage_row(args.ablation, "train")
+    loss, augment = params.ablation(name)
     cache = Cache("data/cache")
     workers, threads = plan_workers(len(params.train.seeds), params.train.workers, params.train.threads,
                                     cuda=select_device(params.train.device).type == "cuda")
@@ -33,7 +34,6 @@ def main(argv=None):
     effective = {"width": cache.width, "reference_width": params.preprocess.reference_width,
                  "cutoff_range": cutoff_span(hom.variant, tuple(hom.cutoff_range), scale),
                  "lvw_kernel": runs[0].loss.lvw.kernel}
-    name = args.ablation
     summary = train_ablation(name, runs, cache, Path("data/models") / name, Path("data/checkpoints") / name,
                              Path("reports/train") / name, Path("reports/train") / f"{name}.json",
                              pretrained_init(Path("data/models/pretrain")), extra={"effective": effective},

@@ -17,6 +17,7 @@ OUT, SUMMARY, WORK = Path("data/models/uwnet"), Path("reports/train/uwnet.json")
 
 def main(argv=None):
     params = load_params()
+    layout.set_max_pixels(params.data.max_pixels)
     cfg = params.uwnet
     with stage_outputs() as out:
         weights = out.dir(OUT)

@@ -42,15 +42,16 @@ def test_stale_staging_siblings_of_a_killed_writer_are_removed_next_time(tmp_pat
 
 
 def test_modes_follow_the_umask(tmp_path):
-    previous = os.umask(0o027)
-    try:
-        with atomic.atomic_dir(tmp_path / "folder") as out:
-            (out / "f").write_text("x")
-        atomic.atomic_write_text(tmp_path / "file.txt", "x")
-        assert stat.S_IMODE((tmp_path / "folder").stat().st_mode) == 0o750
-        assert stat.S_IMODE((tmp_path / "file.txt").stat().st_mode) == 0o640
-    finally:
-        os.umask(previous)
+    """The umask is read once, when the process starts writing outputs, so it is set here in a child."""
+    import subprocess
+    import sys
+
+    script = ("import sys; from pathlib import Path; from uwdepth import atomic; root = Path(sys.argv[1])\n"
+              "with atomic.atomic_dir(root / 'folder') as out:\n    (out / 'f').write_text('x')\n"
+              "atomic.atomic_write_text(root / 'file.txt', 'x')\n")
+    subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=True, preexec_fn=lambda: os.umask(0o027))
+    assert stat.S_IMODE((tmp_path / "folder").stat().st_mode) == 0o750
+    assert stat.S_IMODE((tmp_path / "file.txt").stat().st_mode) == 0o640
 
 
 def test_json_outputs_write_null_for_nan_and_infinity(tmp_path):
@@ -84,3 +85,66 @@ def test_glob_characters_in_a_name_do_not_reach_other_outputs(tmp_path):
     (tmp_path / ".tmp-run1~abc").mkdir()  # another output's staging sibling
     atomic.atomic_write_text(tmp_path / "run[12]", "x")
     assert (tmp_path / ".tmp-run1~abc").exists()
+
+
+PUBLISHER = """
+import sys
+from pathlib import Path
+from uwdepth import atomic
+root = Path(sys.argv[1])
+with atomic.stage_outputs() as out:
+    for name in ("a", "b"):
+        (out.dir(root / name) / "f.txt").write_text("new " + name)
+    out.write_text(root / "c.json", "new c")
+"""
+
+
+def _outputs(root):
+    return {"a": (root / "a" / "f.txt").read_text() if (root / "a").exists() else None,
+            "b": (root / "b" / "f.txt").read_text() if (root / "b").exists() else None,
+            "c": (root / "c.json").read_text() if (root / "c.json").exists() else None}
+
+
+@pytest.mark.parametrize("killed_after", range(1, 6))
+def test_a_publish_killed_between_two_renames_is_finished_by_the_next_write(tmp_path, killed_after):
+    """Three old outputs, three new ones: killed after any of the five renames before the last, the
+    next staging in that folder finishes the publish from its journal, so the outputs are all new,
+    never a mix, and nothing is left beside them."""
+    import subprocess
+    import sys
+
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "f.txt").write_text("old " + name)
+    (tmp_path / "c.json").write_text("old c")
+    env = {**os.environ, atomic.FAULT_ENV: str(killed_after)}
+    result = subprocess.run([sys.executable, "-c", PUBLISHER, str(tmp_path)], env=env)
+    assert result.returncode == 137  # killed inside the publish
+    assert list(tmp_path.glob(".publish~*.json"))  # the journal survived the kill
+    atomic.atomic_write_text(tmp_path / "unrelated.txt", "x")  # any later write in the folder recovers
+    assert _outputs(tmp_path) == {"a": "new a", "b": "new b", "c": "new c"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c.json", "unrelated.txt"]
+
+
+def test_a_failed_rename_puts_every_old_output_back(tmp_path, monkeypatch):
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "f.txt").write_text("old " + name)
+    (tmp_path / "c.json").write_text("old c")
+    real_replace, calls = os.replace, []
+
+    def flaky(src, dst):
+        calls.append(dst)
+        if len(calls) == 5:
+            raise OSError(28, "No space left on device")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", flaky)
+    with pytest.raises(OSError):
+        with atomic.stage_outputs() as out:
+            for name in ("a", "b"):
+                (out.dir(tmp_path / name) / "f.txt").write_text("new " + name)
+            out.write_text(tmp_path / "c.json", "new c")
+    monkeypatch.setattr(atomic.os, "replace", real_replace)
+    assert _outputs(tmp_path) == {"a": "old a", "b": "old b", "c": "old c"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c.json"]

@@ -283,9 +283,18 @@ def test_errors_name_the_users_file_not_the_staging_link(tmp_path):
     assert str(err.value) == f"{first.resolve()}: image is an empty file"
 
 
-def test_intrinsics_with_infinite_size_are_refused():
-    with pytest.raises(UwdepthError, match="not finite numbers"):
-        layout.intrinsics_from_dict({"width": float("inf"), "height": 10, "fx": 1, "fy": 1, "cx": 1, "cy": 1}, "cam.yaml")
+@pytest.mark.parametrize("change, message", [
+    ({"width": float("inf")}, "width must be a whole number of pixels"),
+    ({"width": True}, "width must be a whole number of pixels"),
+    ({"height": 10.5}, "height must be a whole number of pixels"),
+    ({"cx": 1e9}, r"principal point \(1e\+09, 5\) lies outside the 10x10 frame"),
+    ({"fx": -1}, "must be positive and finite"),
+    ({"fy": float("nan")}, "must be positive and finite"),
+])
+def test_malformed_intrinsics_are_refused(change, message):
+    good = {"width": 10, "height": 10, "fx": 1, "fy": 1, "cx": 5, "cy": 5}
+    with pytest.raises(UwdepthError, match=message):
+        layout.intrinsics_from_dict({**good, **change}, "cam.yaml")
 
 
 def test_folder_source_stays_inside_the_raw_folder(tmp_path):

@@ -191,3 +191,24 @@ def test_real_videos_damaged_decode_or_fail_clearly(tmp_path, frames, seed, how,
         assert all(rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[2] == 3 for _, rgb in got)
         if how == "keep":
             assert len(got) == frames
+
+
+# Pieces of hostile YAML: non-UTF-8 bytes, anchors and aliases, deep nesting, huge integers,
+# duplicate keys, and the params' own keys to reach the validator's branches.
+HOSTILE_PIECES = [b"\xff", b"\xc3\x28", b"&a [1]", b"*a", b"[" * 80, b"{" * 80, b"9" * 400, b"-" + b"9" * 400,
+                  b"loss:", b"alpha:", b"ablations:", b"full:", b"  ", b"\n", b": ", b"- ", b"1e999", b".nan",
+                  b"x: 1\nx: 2\n", b"train:\n  seeds: [", b"]", b"}"]
+
+
+@FAST
+@given(pieces=st.lists(st.sampled_from(HOSTILE_PIECES), max_size=30))
+def test_hostile_params_files_are_one_config_error_line(tmp_path, pieces):
+    from uwdepth.config import load_params
+    from uwdepth.errors import ConfigError
+
+    path = tmp_path / "params.yaml"
+    path.write_bytes(b"".join(pieces))
+    try:
+        load_params(path)
+    except ConfigError as err:
+        assert "\n" not in str(err) and len(str(err)) < 1000

@@ -146,3 +146,39 @@ def test_the_check_catches_a_stage_that_writes_in_place(tmp_path):
     (reference / "b").write_text("b")
     kill_when(work, "inplace", "out/a", timeout=60)
     assert half_written(work, ["out"], tmp_path / "uninterrupted") == ["out"]
+
+
+REPORT_OUTPUTS = STAGES[-1][2]
+
+
+def _mark_old(work: Path) -> None:
+    """Make the current report outputs recognisably old, so that a mix of old and new would show."""
+    for out in REPORT_OUTPUTS:
+        path = work / out
+        (path / "old.txt").write_text("old") if path.is_dir() else path.write_text(path.read_text() + "\nold\n")
+
+
+@pytest.mark.slow
+def test_a_publish_killed_between_two_renames_leaves_old_or_new(project, tmp_path):
+    from uwdepth import atomic
+
+    snapshot(project, REPORT_OUTPUTS, tmp_path / "new")
+    env = {**os.environ, **ENV, atomic.FAULT_ENV: "7",  # 5 outputs: 5 moved aside, then killed after 2 moved in
+           "PATH": f"{os.path.dirname(sys.executable)}:{os.environ['PATH']}"}
+    # The stage run alone: the kill lands inside the publish, and the journal finishes it.
+    _mark_old(project)
+    result = subprocess.run([sys.executable, "stages/report.py"], cwd=project, env=env, capture_output=True)
+    assert result.returncode == 137
+    present = [out for out in REPORT_OUTPUTS if (project / out).exists()]
+    assert 0 < len(present) < len(REPORT_OUTPUTS)  # mid-publish: the window the journal covers
+    assert atomic.recover_publishes(project / "reports") == 1  # what the next write in reports/ does first
+    assert [out for out in REPORT_OUTPUTS if not same_tree(project / out, tmp_path / "new" / out)] == []
+    assert leftovers(project) == []
+    # Under dvc repro: killed the same way, the next `dvc repro` ends with the new outputs and a clean status.
+    _mark_old(project)
+    killed = subprocess.run(["dvc", "repro", "-f", "-s", "report"], cwd=project, env=env, capture_output=True)
+    assert killed.returncode != 0
+    run_cmd(["dvc", "repro", "report"], project, env_extra=ENV)
+    assert [out for out in REPORT_OUTPUTS if not same_tree(project / out, tmp_path / "new" / out)] == []
+    assert leftovers(project) == [] and not list(project.rglob(".publish~*"))
+    assert "up to date" in run_cmd(["dvc", "status"], project, env_extra=ENV)

@@ -19,21 +19,40 @@ import tempfile
 from pathlib import Path
 from typing import Callable, Iterator
 
+from uwdepth.errors import UwdepthError
+
 # '~' cannot occur in an ablation or scene name, so one output's staging siblings are never
 # mistaken for another's (".tmp-lvw~" vs ".tmp-lvw_aug~").
 STAGING, RETIRED = ".tmp-", ".old-"
 MARK = "~"
 
 
-def _current_umask() -> int:
-    mask = os.umask(0)  # reading the umask means setting it: put it straight back
+# A kill between two renames of one publish, for tests: "<n>" ends the process after the n-th
+# rename, "pause:<n>" sleeps a minute there (for a test that kills from outside).
+FAULT_ENV = "UWDEPTH_PUBLISH_FAULT"
+JOURNAL = ".publish"  # <folder>/.publish~<hex>.json: what a publish in progress moves where
+
+
+def _read_umask() -> int:
+    """The process umask, read once: from /proc where Linux shows it, else by setting it and putting
+    it straight back (at import, before any thread of ours could race with it)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0)
     os.umask(mask)
     return mask
 
 
+UMASK = _read_umask()
+
+
 def _follow_umask(path: Path) -> None:
     """mkdtemp and mkstemp create 0700/0600; give staged outputs the modes of ordinary files."""
-    os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~_current_umask())
+    os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~UMASK)
 
 
 def clear_stale(target: str | Path) -> None:
@@ -51,6 +70,7 @@ def clear_stale(target: str | Path) -> None:
 
 def _staging_dir(target: Path) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
+    recover_publishes(target.parent)  # before clear_stale: a killed publish's staged copies are its new outputs
     clear_stale(target)
     tmp = Path(tempfile.mkdtemp(prefix=f"{STAGING}{target.name}{MARK}", dir=target.parent))
     _follow_umask(tmp)
@@ -59,6 +79,7 @@ def _staging_dir(target: Path) -> Path:
 
 def _staging_file(target: Path) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
+    recover_publishes(target.parent)
     clear_stale(target)
     fd, tmp = tempfile.mkstemp(prefix=f"{STAGING}{target.name}{MARK}", dir=target.parent)
     os.close(fd)
@@ -75,28 +96,115 @@ def _discard(path: Path) -> None:
 
 def replace_dir(new: Path, target: Path) -> None:
     """Move folder ``new`` to ``target``, removing what was there only once ``new`` is in place."""
-    old = None
-    if target.is_symlink() or target.is_file():
-        target.unlink()
-    elif target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f"{RETIRED}{target.name}{MARK}", dir=target.parent))
-        os.replace(target, old / target.name)
+    publish({target: new})
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file, or a folder's entries, to disk."""
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0))
     try:
-        os.replace(new, target)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_tree(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        for root, _, files in os.walk(path):
+            for name in files:
+                if not os.path.islink(os.path.join(root, name)):
+                    _fsync(Path(root) / name)
+            _fsync(Path(root))
+    elif path.exists() and not path.is_symlink():
+        _fsync(path)
+
+
+def _fault(done: int) -> None:
+    plan = os.environ.get(FAULT_ENV, "")
+    if plan.removeprefix("pause:") == str(done):
+        if plan.startswith("pause:"):
+            import time
+
+            time.sleep(60)
+        else:
+            os._exit(137)
+
+
+def publish(moves: dict[Path, Path]) -> None:
+    """Move every staged path (value) onto its target (key), all or nothing, durably.
+
+    A journal beside the first target records the plan first; then every existing target moves
+    aside (``.old-``), every staged copy moves in, and only then are the old copies deleted. An
+    error on the way puts the old copies back; a kill leaves the journal, from which the next
+    staging of an output in that folder finishes the publish (:func:`recover_publishes`)."""
+    moves = {Path(t): Path(s) for t, s in moves.items()}
+    if not moves:
+        return
+    for staged in moves.values():
+        _fsync_tree(staged)
+    first = next(iter(moves))
+    plan = [{"target": str(t.absolute()), "staged": str(s.absolute()),
+             "retired": str(_retired_name(t).absolute())} for t, s in moves.items()]
+    journal = Path(tempfile.mkstemp(prefix=f"{JOURNAL}{MARK}", suffix=".json", dir=first.parent)[1])
+    journal.write_text(json.dumps(plan))
+    _fsync(journal)
+    try:
+        _roll_forward(plan)
     except BaseException:
-        if old is not None:  # put the previous output back
-            os.replace(old / target.name, target)
-            old.rmdir()
+        _roll_back(plan)
+        journal.unlink(missing_ok=True)
         raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    journal.unlink(missing_ok=True)
+    _fsync(first.parent)
 
 
-def _publish(staged: Path, target: Path) -> None:
-    if staged.is_dir():
-        replace_dir(staged, target)
-    else:
-        os.replace(staged, target)
+def _retired_name(target: Path) -> Path:
+    return target.parent / f"{RETIRED}{target.name}{MARK}{os.urandom(4).hex()}"
+
+
+def _roll_forward(plan: list[dict]) -> None:
+    """Carry a journal's plan out from wherever it stopped (each step is skipped once done)."""
+    renames = 0
+    for entry in plan:  # every old output aside
+        target, staged, retired = (Path(entry[k]) for k in ("target", "staged", "retired"))
+        if os.path.lexists(staged) and os.path.lexists(target) and not os.path.lexists(retired):
+            os.replace(target, retired)
+            renames += 1
+            _fault(renames)
+    for entry in plan:  # every new output in
+        target, staged = Path(entry["target"]), Path(entry["staged"])
+        if os.path.lexists(staged):
+            if os.path.lexists(target) and not target.is_dir():
+                target.unlink()  # a file in the way of a folder (or the reverse) from outside the plan
+            os.replace(staged, target)
+            renames += 1
+            _fault(renames)
+    for entry in plan:
+        _discard(Path(entry["retired"]))
+
+
+def _roll_back(plan: list[dict]) -> None:
+    """Undo a plan that failed with an error: staged copies back aside, old outputs back in place."""
+    for entry in reversed(plan):
+        target, staged, retired = (Path(entry[k]) for k in ("target", "staged", "retired"))
+        if os.path.lexists(retired):
+            if os.path.lexists(target) and not os.path.lexists(staged):
+                os.replace(target, staged)
+            os.replace(retired, target)
+        _discard(staged)
+
+
+def recover_publishes(folder: Path) -> int:
+    """Finish every publish a killed process left journalled in folder. Returns how many."""
+    journals = sorted(Path(folder).glob(f"{glob.escape(JOURNAL + MARK)}*.json")) if Path(folder).is_dir() else []
+    for journal in journals:
+        try:
+            plan = json.loads(journal.read_text())
+        except (OSError, ValueError):
+            plan = []  # killed while the journal itself was written: nothing had moved yet
+        _roll_forward(plan)
+        journal.unlink(missing_ok=True)
+    return len(journals)
 
 
 class StagedOutputs:
@@ -130,8 +238,7 @@ class StagedOutputs:
         self.write_text(target, to_json(data))
 
     def publish(self) -> None:
-        for target, staged in self._staged.items():
-            _publish(staged, target)
+        publish(self._staged)
         self._staged.clear()
 
     def discard(self) -> None:
@@ -152,6 +259,46 @@ def stage_outputs() -> Iterator[StagedOutputs]:
     outputs.publish()
 
 
+# Written into every folder a uwdepth command hands the user (predict/evaluate/export --out): the
+# one kind of existing folder such a command may replace.
+OUTPUT_MARKER = ".uwdepth-output"
+
+
+def check_user_output(out: str | Path, inputs: tuple[str | Path, ...] = ()) -> Path:
+    """Refuse (UwdepthError, nothing touched) an --out that replacing would destroy what uwdepth
+    did not write: an existing file, the working folder, the filesystem root, the home folder or a
+    folder above any of them, a folder holding any input, or an existing folder without the
+    marker an earlier uwdepth command left there. Returns out."""
+    out = Path(out)
+    where = out.expanduser().absolute()
+    real = where.resolve()
+    if where.is_symlink() or (where.exists() and not where.is_dir()):
+        raise UwdepthError(f"--out {out}: an existing file or link; name a new folder")
+    protected = {Path.cwd().resolve(), Path(real.anchor), Path.home().resolve()}
+    if any(real == p or real in p.parents for p in protected):
+        raise UwdepthError(f"--out {out}: the working folder, the home folder, the root or a folder above them; "
+                           "name a new folder")
+    for source in inputs:
+        path = Path(source).expanduser().resolve()
+        if real == path or real in path.parents:
+            raise UwdepthError(f"--out {out}: holds the input {source}; name a new folder")
+    if where.is_dir() and not (where / OUTPUT_MARKER).is_file():
+        raise UwdepthError(f"--out {out}: an existing folder that no uwdepth command wrote (no {OUTPUT_MARKER}); "
+                           "name a new folder or remove it yourself")
+    return out
+
+
+@contextlib.contextmanager
+def user_output(out: str | Path, inputs: tuple[str | Path, ...], command: str) -> Iterator[Path]:
+    """A staging folder for a command's --out, checked by :func:`check_user_output` first: it
+    replaces out only if the block succeeds, marked as uwdepth's."""
+    target = check_user_output(out, inputs)
+    with stage_outputs() as outputs:
+        folder = outputs.dir(Path(target).expanduser())
+        (folder / OUTPUT_MARKER).write_text(to_json({"written_by": f"uwdepth {command}"}))
+        yield folder
+
+
 @contextlib.contextmanager
 def atomic_dir(target: str | Path) -> Iterator[Path]:
     """Yield an empty staging folder that replaces ``target`` only if the block succeeds."""
@@ -165,6 +312,7 @@ def atomic_write_with(path: str | Path, write: Callable[[Path], object]) -> None
     tmp = _staging_file(path)
     try:
         write(tmp)
+        _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

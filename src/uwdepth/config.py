@@ -9,16 +9,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
+import sys
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
 from uwdepth.errors import ConfigError
+from uwdepth.textfiles import load_yaml
 
 
 def _bounded(default, lo=None, hi=None, **extra):
@@ -34,6 +35,7 @@ def _listed(*values, **extra):
 # would read as a command-line flag.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
 # Names the pipeline's own outputs already use beside the ablations' (data/models/<name>, data/eval/<name>).
+MAX_NAME_LENGTH = 64  # names become folder names and stage names
 RESERVED_NAMES = frozenset({"pretrain", "start", "uwnet", "priors"})
 
 
@@ -83,6 +85,7 @@ class DataConfig:
     source: Literal["synthetic", "flsea", "folder"] = "synthetic"
     val_frames: int = _bounded(10, 0, 1_000_000)
     motion_target_px: float = _bounded(3.0, 0.1, 100.0)  # every: auto aims at this median flow at training size
+    max_pixels: int = _bounded(50_000_000, 1, 10_000_000_000)  # an image declaring more is refused before decoding
     train_only_scenes: list[str] = _names("canyon_1")
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     flsea: FlseaConfig = field(default_factory=FlseaConfig)
@@ -132,7 +135,7 @@ class TrainConfig:
     lr_step: int = _bounded(120, 1, 10_000_000)
     lr_gamma: float = _bounded(0.1, 0.0, 1.0)
     frame_ids: list[int] = _listed(0, -1, 1)
-    seeds: list[int] = _listed(0, 1, 2, min=0)
+    seeds: list[int] = _listed(0, 1, 2, min=0, max=2**32 - 1)  # what torch.manual_seed and numpy take
     checkpoint_every: int = _bounded(40, 1, 10_000_000)
     log_every: int = _bounded(20, 1, 10_000_000)
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -284,7 +287,7 @@ class Params:
     def ablation(self, name: str) -> tuple[LossConfig, AugmentConfig]:
         """The loss and augmentation settings of one row: the shared sections with its overrides."""
         if name not in self.ablations:
-            raise ConfigError(f"params.yaml: no ablation named {name!r} (have: {', '.join(self.ablations)})")
+            raise ConfigError(f"params.yaml: no ablation named {_shorten(repr(name))} (have: {', '.join(self.ablations)})")
         row = self.ablations[name]
         return (merge_override(self.loss, row.loss, f"ablations.{name}.loss"),
                 merge_override(self.augment, row.augment, f"ablations.{name}.augment"))
@@ -323,7 +326,7 @@ def _convert(tp, value, key: str, meta: dict):
     if tp is Any:  # validated where it is used (an ablation row's partial section: merge_override)
         return value
     origin = typing.get_origin(tp)
-    bad = ConfigError(f"params.yaml: {key} must be {_describe(tp)}, got {value!r}")
+    bad = ConfigError(f"params.yaml: {key} must be {_describe(tp)}, got {_shorten(repr(value))}")
     if origin in (typing.Union, types.UnionType):
         return _convert_union(tp, value, key, meta, bad)
     if origin is Literal:
@@ -363,8 +366,12 @@ def _convert(tp, value, key: str, meta: dict):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad
-        if not math.isfinite(value):
-            raise ConfigError(f"params.yaml: {key} = {value!r} must be a finite number")
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an integer too large for a float
+            finite = False
+        if not finite:
+            raise ConfigError(f"params.yaml: {key} = {_shorten(repr(value))} must be a finite number")
         return _check_range(float(value), key, meta)
     if tp is str:
         if not isinstance(value, str):
@@ -390,18 +397,22 @@ def _convert_union(tp, value, key: str, meta: dict, bad: ConfigError):
 
 def _check_name(name, key: str) -> None:
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-        raise ConfigError(f"params.yaml: {key} {name!r} is not a valid name (letters, digits, '_' and '-' only)")
+        raise ConfigError(f"params.yaml: {key} {_shorten(repr(name))} is not a valid name (letters, digits, '_' and "
+                          "'-' only)")
+    if len(name) > MAX_NAME_LENGTH:
+        raise ConfigError(f"params.yaml: {key} {_shorten(repr(name))} is {len(name)} characters long; names may "
+                          f"have at most {MAX_NAME_LENGTH}")
 
 
 def _check_range(value, key: str, meta: dict):
     lo, hi = meta.get("min"), meta.get("max")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"params.yaml: {key} = {value!r} is out of range [{lo}, {hi}]")
+        raise ConfigError(f"params.yaml: {key} = {_shorten(repr(value))} is out of range [{lo}, {hi}]")
     if meta.get("odd") and value % 2 == 0:
-        raise ConfigError(f"params.yaml: {key} = {value!r} must be odd")
+        raise ConfigError(f"params.yaml: {key} = {_shorten(repr(value))} must be odd")
     multiple = meta.get("multiple")
     if multiple and value % multiple:
-        raise ConfigError(f"params.yaml: {key} = {value!r} must be a multiple of {multiple}")
+        raise ConfigError(f"params.yaml: {key} = {_shorten(repr(value))} must be a multiple of {multiple}")
     return value
 
 
@@ -409,13 +420,13 @@ def _build(cls, data, prefix: str):
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"params.yaml: {prefix or 'the file'} must be a mapping, got {data!r}")
+        raise ConfigError(f"params.yaml: {prefix or 'the file'} must be a mapping, got {_shorten(repr(data))}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(map(str, data)) - set(fields))
     if unknown:
         where = prefix or "top level"
-        raise ConfigError(f"params.yaml: unknown key {unknown[0]!r} in {where} (allowed: {', '.join(fields)})")
+        raise ConfigError(f"params.yaml: unknown key {_shorten(repr(unknown[0]))} in {where} (allowed: {', '.join(fields)})")
     kwargs = {}
     for name, f in fields.items():
         if name in data:
@@ -458,6 +469,27 @@ def _check_consistency(params: Params) -> None:
         raise ConfigError("params.yaml: data.synthetic.water must list at least one water type")
 
 
+def stage_row(given: str | None, stage: str, environ: dict | None = None) -> str:
+    """The ablation row a per-row stage runs for: ``given`` (--ablation, by hand), else the row in
+    DVC's DVC_STAGE, ``<stage>@<row>`` (split at the last '@'). Row names never pass through a
+    shell command: dvc.yaml's commands hold no interpolated names. Checked against NAME_PATTERN
+    here; whether the row exists is checked by :meth:`Params.ablation`."""
+    environ = os.environ if environ is None else environ
+    if given is None:
+        running = environ.get("DVC_STAGE", "")
+        head, at, given = running.rpartition("@")
+        if not at or head.rpartition(":")[2] != stage:
+            raise ConfigError(f"{stage}: no row given; run it through `dvc repro {stage}@<row>` or pass --ablation "
+                              f"<row> (DVC_STAGE is {_shorten(running)!r})")
+    _check_name(given, f"the {stage} row")
+    return given
+
+
+def _shorten(text: str, limit: int = 80) -> str:
+    """A value for an error message: at most ``limit`` characters."""
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def parse_params(data: Any) -> Params:
     """Validate a parsed params mapping into :class:`Params` (raises ConfigError)."""
     params = _build(Params, data, "")
@@ -466,14 +498,21 @@ def parse_params(data: Any) -> Params:
 
 
 def load_params(path: str | Path = "params.yaml") -> Params:
-    """Read and validate a params file with YAML's safe loader."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(err).split())})") from None
-    return parse_params(data)
+    """Read and validate a params file: at most 1 MiB of UTF-8 YAML without aliases or duplicate
+    keys (:mod:`uwdepth.textfiles`), every problem one ConfigError line."""
+    return parse_params(load_yaml(path, "params file", limit=2**20, error=ConfigError))
+
+
+def main(argv=None) -> int:
+    """`python -m uwdepth.config [params.yaml]`: validate a params file, as `make repro` does
+    before DVC runs anything (one line and exit 2 when it is invalid)."""
+    path = (argv or sys.argv[1:] or ["params.yaml"])[0]
+    params = load_params(path)
+    print(f"{path}: valid; rows {', '.join(params.ablations)}")
+    return 0
+
+
+if __name__ == "__main__":
+    from uwdepth.errors import run_cli
+
+    sys.exit(run_cli(main))

@@ -14,6 +14,7 @@ so the rest of the pipeline has one reader. Frame ids are scene-qualified:
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,7 +22,9 @@ import cv2
 import numpy as np
 import yaml
 
+from uwdepth.data.image_size import image_size
 from uwdepth.errors import UwdepthError
+from uwdepth.textfiles import load_yaml, read_text
 
 IMAGE_DIR, DEPTH_DIR, MASK_DIR = "imgs", "depth", "masks"
 DEPTH_SUFFIX = "_SeaErra_abs_depth.tif"
@@ -64,12 +67,23 @@ FLSEA_CANYONS_INTRINSICS = Intrinsics(968, 608, 1175.3913, 1174.2805, 466.2595, 
                                       (-0.1328, 0.0980, -0.00473, 0.000713))
 
 
+MAX_FRAME_SIDE = 65536
+
+
+def _frame_size(value, key: str, source: str) -> int:
+    """A width or height: a whole number of pixels (not a bool, not 1.5), at most MAX_FRAME_SIDE."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= MAX_FRAME_SIDE:
+        raise UwdepthError(f"{source}: intrinsics {key} must be a whole number of pixels in [1, {MAX_FRAME_SIDE}], "
+                           f"got {str(value)[:40]!r}")
+    return value
+
+
 def intrinsics_from_dict(data, source: str) -> Intrinsics:
     """Validate intrinsics given as ``fx, fy, cx, cy`` or a 3x3 ``K``, with ``width``, ``height``."""
     if not isinstance(data, dict):
         raise UwdepthError(f"{source}: intrinsics must be a mapping with width, height and fx/fy/cx/cy or K")
     try:
-        width, height = int(data["width"]), int(data["height"])
+        width, height = (_frame_size(data[k], k, source) for k in ("width", "height"))
         if "K" in data:
             K = np.asarray(data["K"], dtype=np.float64)
             if K.shape != (3, 3):
@@ -86,6 +100,8 @@ def intrinsics_from_dict(data, source: str) -> Intrinsics:
     if not all(math.isfinite(v) and v > 0 for v in values):
         raise UwdepthError(f"{source}: intrinsics must be positive and finite, got "
                            f"width={width} height={height} fx={fx} fy={fy} cx={cx} cy={cy}")
+    if not (0 <= cx <= width and 0 <= cy <= height):
+        raise UwdepthError(f"{source}: the principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} frame")
     if len(dist) not in (0, 4, 5, 8, 12, 14) or not all(math.isfinite(d) for d in dist):
         raise UwdepthError(f"{source}: dist must hold 4, 5, 8, 12 or 14 finite coefficients, got {len(dist)}")
     return Intrinsics(width, height, float(fx), float(fy), float(cx), float(cy), dist)
@@ -94,13 +110,7 @@ def intrinsics_from_dict(data, source: str) -> Intrinsics:
 def read_intrinsics(path: str | Path) -> Intrinsics:
     """Read an intrinsics YAML file (see :func:`intrinsics_from_dict`)."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise UwdepthError(f"{shown(path)}: cannot read intrinsics ({err.strerror})") from None
-    except yaml.YAMLError:
-        raise UwdepthError(f"{shown(path)}: intrinsics file is not valid YAML") from None
-    return intrinsics_from_dict(data, str(path))
+    return intrinsics_from_dict(load_yaml(shown(path), "intrinsics file"), str(path))
 
 
 # ---------------------------------------------------------------- image readers
@@ -122,8 +132,7 @@ def read_rgb(path: str | Path) -> np.ndarray:
     8 bits and an alpha channel is dropped; anything else is refused.
     """
     path = Path(path)
-    require_nonempty(path, "image")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image = decode_image(path, cv2.IMREAD_UNCHANGED, "image")
     if image is None or image.size == 0:
         raise UwdepthError(f"{shown(path)}: cannot decode image (corrupt, truncated or not an image)")
     if image.dtype == np.uint16:
@@ -147,8 +156,7 @@ def read_depth(path: str | Path, shape: tuple[int, int] | None = None) -> np.nda
     shape: the (H, W) it must have (its image's size). NaN, inf and negative values are refused.
     """
     path = Path(path)
-    require_nonempty(path, "depth map")
-    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    depth = decode_image(path, cv2.IMREAD_UNCHANGED, "depth map")
     if depth is None:
         raise UwdepthError(f"{shown(path)}: cannot decode depth map (corrupt, truncated or not a TIFF)")
     if depth.dtype not in (np.float32, np.float64) or depth.ndim != 2:
@@ -167,13 +175,46 @@ def read_depth(path: str | Path, shape: tuple[int, int] | None = None) -> np.nda
 def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     """Read a background mask (non-zero = open water) as bool [H,W], resized to shape if needed."""
     path = Path(path)
-    require_nonempty(path, "mask")
-    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    mask = decode_image(path, cv2.IMREAD_GRAYSCALE, "mask")
     if mask is None:
         raise UwdepthError(f"{shown(path)}: cannot decode mask")
     if mask.shape != tuple(shape):
         mask = cv2.resize(mask, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
     return mask > 127
+
+
+# Decoded pixels a reader accepts (width x height): 50 Mpx is 150 MB as RGB, six times a 4K frame.
+# data.max_pixels (and predict's --max-pixels) change it for the process.
+DEFAULT_MAX_PIXELS = 50_000_000
+_max_pixels = DEFAULT_MAX_PIXELS
+
+
+def max_pixels() -> int:
+    return _max_pixels
+
+
+def set_max_pixels(limit: int) -> None:
+    """Raise or lower the pixel cap every image reader of this process applies before decoding."""
+    global _max_pixels
+    _max_pixels = int(limit)
+
+
+def decode_image(path: str | Path, flags: int, what: str = "image") -> np.ndarray | None:
+    """cv2.imread, after checking the file exists, is not empty and declares at most the pixel cap
+    in its header (PNG, JPEG, TIFF); None when OpenCV cannot decode it."""
+    path = Path(path)
+    require_nonempty(path, what)
+    try:
+        size = image_size(path)
+    except (OSError, struct.error):
+        size = None
+    if size is not None and size[0] * size[1] > _max_pixels:
+        raise UwdepthError(f"{shown(path)}: {what} declares {size[0]}x{size[1]} pixels, more than the cap of "
+                           f"{_max_pixels} (data.max_pixels, or --max-pixels for predict)")
+    try:
+        return cv2.imread(str(path), flags)
+    except cv2.error as err:
+        raise UwdepthError(f"{shown(path)}: cannot decode {what} ({' '.join(str(err).split())[-120:]})") from None
 
 
 def require_nonempty(path: Path, what: str) -> None:
@@ -285,12 +326,9 @@ def load_dataset(raw_dir: str | Path) -> tuple[str, list[Scene]]:
     """Read a raw folder written by the download_split stage. Returns (source, scenes)."""
     raw_dir = Path(raw_dir)
     index = raw_dir / DATASET_FILE
-    try:
-        data = yaml.safe_load(index.read_text())
-    except OSError:
-        raise UwdepthError(f"{index}: missing; run the download_split stage first") from None
-    except yaml.YAMLError:
-        raise UwdepthError(f"{index}: not valid YAML") from None
+    if not index.exists():
+        raise UwdepthError(f"{index}: missing; run the download_split stage first")
+    data = load_yaml(index, "dataset index")
     if not isinstance(data, dict) or not isinstance(data.get("scenes"), dict):
         raise UwdepthError(f"{index}: malformed dataset index")
     scenes = []
@@ -371,7 +409,7 @@ def read_poses(path: Path) -> dict[str, np.ndarray]:
     in neither format raises UwdepthError naming the line.
     """
     poses = {}
-    for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
+    for number, line in enumerate(read_text(shown(path), "poses file").splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         key, *fields = line.split()

@@ -43,7 +43,7 @@ def read_depth_file(path: Path, depth_scale: float) -> np.ndarray:
         except (OSError, ValueError) as err:
             raise UwdepthError(f"{layout.shown(path)}: cannot read depth array ({err})") from None
     else:
-        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        depth = layout.decode_image(path, cv2.IMREAD_UNCHANGED, "depth map")
         if depth is None:
             raise UwdepthError(f"{layout.shown(path)}: cannot decode depth map")
     if depth.ndim != 2 or depth.dtype.kind not in "uif":

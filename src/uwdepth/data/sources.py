@@ -175,11 +175,25 @@ def natural_key(path: Path) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
+def _inside(path: Path, folder: Path) -> Path:
+    """path, refused unless its links resolve to a file inside folder (a footage folder may link
+    its frames, but not to files elsewhere) and do not loop."""
+    try:
+        real, root = path.resolve(strict=True), folder.resolve(strict=True)
+    except (OSError, RuntimeError) as err:  # RuntimeError: a link loop, before Python 3.13
+        raise UwdepthError(f"{path}: cannot resolve ({getattr(err, 'strerror', None) or 'a symbolic link loop'})") \
+            from None
+    if root not in real.parents:
+        raise UwdepthError(f"{path}: links to {real}, outside the footage folder {root}")
+    return path
+
+
 def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, progress: bool = True):
     """Yield (name, RGB uint8 [H,W,3]) for a video file's frames (name: the frame index) or a
     folder's images in natural order (name: the file stem; two files with one stem are refused)."""
     if source.is_dir():
-        paths = sorted((p for p in source.iterdir() if p.suffix.lower() in layout.IMAGE_EXTENSIONS), key=natural_key)
+        paths = sorted((_inside(p, source) for p in source.iterdir() if p.suffix.lower() in layout.IMAGE_EXTENSIONS),
+                       key=natural_key)
         stems = [p.stem for p in paths]
         if len(set(stems)) != len(stems):
             twin = next(s for s in stems if stems.count(s) > 1)
@@ -200,6 +214,11 @@ def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, pr
     capture = cv2.VideoCapture(str(source))
     if not capture.isOpened():
         raise UwdepthError(f"{source}: cannot open video (unknown format or corrupt file)")
+    width, height = (int(capture.get(p)) for p in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
+    if width * height > layout.max_pixels():
+        capture.release()
+        raise UwdepthError(f"{source}: video frames are {width}x{height} pixels, more than the cap of "
+                           f"{layout.max_pixels()} (data.max_pixels)")
     yielded = index = 0
     try:
         while max_frames is None or yielded < max_frames:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import torch
@@ -11,6 +12,7 @@ from torch import nn
 from uwdepth.atomic import atomic_write_with
 from uwdepth.errors import UwdepthError
 from uwdepth.models import DepthNet, PoseNet
+from uwdepth.textfiles import load_json
 
 WEIGHT_FILES = {"encoder.pth": ("depth", "encoder"), "depth.pth": ("depth", "decoder"),
                 "pose_encoder.pth": ("pose", "encoder"), "pose.pth": ("pose", "decoder")}
@@ -62,6 +64,9 @@ def _load_part(module: nn.Module, path: Path) -> None:
         if unexpected:
             parts.append(f"{len(unexpected)} unexpected (e.g. {', '.join(unexpected[:3])})")
         raise UwdepthError(f"{path}: keys do not match this architecture: {'; '.join(parts)}")
+    not_tensors = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
+    if not_tensors:
+        raise UwdepthError(f"{path}: {len(not_tensors)} entries are not tensors (e.g. {', '.join(not_tensors[:3])})")
     wrong = [k for k, v in state.items() if tuple(v.shape) != tuple(own[k].shape)]
     if wrong:
         raise UwdepthError(f"{path}: {len(wrong)} tensors have another shape than this architecture "
@@ -87,12 +92,48 @@ def read_model_info(folder: Path) -> dict:
     path = Path(folder) / MODEL_INFO
     if not path.exists() and (Path(folder) / "encoder.pth").exists():
         return describe_published(Path(folder))
-    try:
-        return json.loads(path.read_text())
-    except OSError:
-        raise UwdepthError(f"{path}: missing; is this a trained uwdepth model folder?") from None
-    except json.JSONDecodeError:
-        raise UwdepthError(f"{path}: corrupt model description") from None
+    if not path.exists():
+        raise UwdepthError(f"{path}: missing; is this a trained uwdepth model folder?")
+    return validate_model_info(load_json(path, "model description"), str(path))
+
+
+MAX_MODEL_SIDE = 4096
+ENCODERS, DECODERS = ("resnet18", "resnet34", "hrnet18"), ("monodepth2", "diffnet")
+
+
+def validate_model_info(info, source: str) -> dict:
+    """A model description (model.json, or what a published folder's files say) checked against the
+    model config's ranges: known encoder and decoder, channel widths in [0.05, 2], a positive depth
+    range, and a training size in multiples of 32 up to MAX_MODEL_SIDE. Returns it unchanged."""
+    def bad(problem: str) -> UwdepthError:
+        return UwdepthError(f"{source}: {problem}")
+
+    if not isinstance(info, dict):
+        raise bad("a model description must be a JSON object")
+    missing = [k for k in ("encoder", "decoder", "model_width", "min_depth", "max_depth", "height", "width")
+               if k not in info]
+    if missing:
+        raise bad(f"lacks {', '.join(missing)}")
+    if info["encoder"] not in ENCODERS or info["decoder"] not in DECODERS:
+        raise bad(f"unknown network {str(info['encoder'])[:40]!r} + {str(info['decoder'])[:40]!r} (encoders: "
+                  f"{', '.join(ENCODERS)}; decoders: {', '.join(DECODERS)})")
+    for key in ("model_width", "pose_width"):
+        value = info.get(key, info["model_width"])
+        if not _number(value) or not 0.05 <= value <= 2.0:
+            raise bad(f"{key} must be a number in [0.05, 2], got {str(value)[:40]!r}")
+    low, high = info["min_depth"], info["max_depth"]
+    if not (_number(low) and _number(high) and 0 < low < high):
+        raise bad(f"min_depth and max_depth must be numbers with 0 < min < max, got {str(low)[:20]}, {str(high)[:20]}")
+    for key in ("height", "width"):
+        value = info[key]
+        if (isinstance(value, bool) or not isinstance(value, int) or value % 32 or
+                not 32 <= value <= MAX_MODEL_SIDE):
+            raise bad(f"{key} must be a multiple of 32 in [32, {MAX_MODEL_SIDE}], got {str(value)[:40]!r}")
+    return info
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _load_dict(path: Path) -> dict:
@@ -117,13 +158,15 @@ def describe_published(folder: Path) -> dict:
         raise UwdepthError(f"{folder}: neither a uwdepth model folder (no {MODEL_INFO}) nor a published Monodepth2 "
                            "one (encoder.pth with encoder.conv1.weight, depth.pth with its decoder)")
     blocks = {int(k.split(".")[2]) for k in encoder if k.startswith("encoder.layer3.")}
-    height, width = (int(encoder[k]) if k in encoder else None for k in ("height", "width"))
+    height, width = (encoder.get(k) for k in ("height", "width"))
     if height is None or width is None:
         raise UwdepthError(f"{folder / 'encoder.pth'}: no height/width of the training images")
-    return {"encoder": "resnet34" if len(blocks) > 2 else "resnet18", "decoder": "monodepth2",
+    if not isinstance(conv1, torch.Tensor) or conv1.ndim != 4:
+        raise UwdepthError(f"{folder / 'encoder.pth'}: encoder.conv1.weight is not a 4-d weight tensor")
+    return validate_model_info({"encoder": "resnet34" if len(blocks) > 2 else "resnet18", "decoder": "monodepth2",
             "model_width": conv1.shape[0] / 64, "pose_width": conv1.shape[0] / 64,
             "min_depth": PUBLISHED_DEPTH_RANGE[0], "max_depth": PUBLISHED_DEPTH_RANGE[1],
-            "height": height, "width": width, "intrinsics": None, "published": True}
+            "height": height, "width": width, "intrinsics": None, "published": True}, str(folder / "encoder.pth"))
 
 
 def load_depth_model(folder: Path) -> tuple[DepthNet, dict]:

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from uwdepth.atomic import atomic_write_json, stage_outputs, to_json
+from uwdepth.atomic import atomic_write_json, check_user_output, to_json, user_output
 from uwdepth.data import layout
 from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.evaluation import evaluate
@@ -30,13 +30,17 @@ def _frames(source: Path, every: int):
 
 
 def cmd_predict(args) -> int:
+    inputs = (args.input, *(v for v in (args.model, args.intrinsics, args.onnx, *(args.scale or ())[1:])
+                            if v and Path(v).exists()))
+    check_user_output(args.out, inputs)  # before any work: a refused --out costs nothing
     model = (predict.OnnxPredictor(predict.model_folder(args.model), args.onnx) if args.engine == "onnx"
              else predict.resolve_model(args.model))
     if isinstance(model, predict.PriorPredictor):
         raise UwdepthError("predict needs a trained network (--model <ablation> or a model folder), not a prior")
     ranges = predict.read_range_csv(Path(args.scale[1])) if args.scale and args.scale[0] == "range" else None
-    with stage_outputs() as staged:  # a refused or killed run leaves no half-written output folder
-        count, started = _predict_into(staged.dir(Path(args.out)), args, model, ranges)
+    # a refused or killed run leaves no half-written output folder, and never replaces the user's files
+    with user_output(args.out, inputs, "predict") as out:
+        count, started = _predict_into(out, args, model, ranges)
     print(f"predict: {count} frames to {args.out} ({count / (time.perf_counter() - started):.1f} frames/s)")
     return 0
 
@@ -159,8 +163,7 @@ def cmd_evaluate(args) -> int:
     result = evaluate.evaluate_depths(test, depths, None if disps[0] is None else disps, args.min_depth,
                                       args.max_depth)
     background = evaluate.describe_background(result)
-    with stage_outputs() as staged:
-        folder = staged.dir(Path(args.out))
+    with user_output(args.out, (args.data, *(m for m in (args.model,) if Path(m).exists())), "evaluate") as folder:
         (folder / "metrics.json").write_text(to_json({"model": args.model, "data": str(root), "background": background,
                                                       **evaluate.without_frames(result)}))
         (folder / "metrics.md").write_text(_metrics_markdown(result))
@@ -182,7 +185,8 @@ def _metrics_markdown(result: dict) -> str:
 def cmd_export(args) -> int:
     from uwdepth.tools.export import export_model
 
-    report = export_model(predict.model_folder(args.model), Path(args.out), args.height, args.width)
+    with user_output(args.out, tuple(m for m in (args.model,) if Path(m).exists()), "export") as folder:
+        report = export_model(predict.model_folder(args.model), folder, args.height, args.width)
     print("export: " + ", ".join(f"{k}={v}" for k, v in report.items()))
     return 0
 

@@ -55,7 +55,7 @@ def export_model(folder: Path, out: Path, height: int | None = None, width: int 
         session.run(None, {"image": frame})
         runs += 1
     fps = runs / (time.perf_counter() - start)
-    (out / ckpt.MODEL_INFO).write_text((folder / ckpt.MODEL_INFO).read_text())
+    (out / ckpt.MODEL_INFO).write_text(json.dumps(info, indent=2))  # published folders have none of their own
     report = {"torchscript_max_abs_diff": ts_diff, "onnx_max_abs_diff": onnx_diff,
               "onnxruntime_frames_per_s": round(fps, 1), "height": height, "width": width}
     if max(ts_diff, onnx_diff) > tolerance:

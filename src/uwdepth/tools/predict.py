@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from uwdepth.errors import UwdepthError
 from uwdepth.evaluation import priors
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models import disp_to_depth
+from uwdepth.textfiles import read_text
 
 MAX_PNG_MM = 65535
 
@@ -113,11 +115,7 @@ def read_range_csv(path: Path) -> dict[str, tuple[float, int | None, int | None,
     """Per-frame reference ranges: columns frame, range_m and optional u, v, radius (pixels).
 
     Returns frame -> (range_m, u, v, radius); u, v None means the image centre."""
-    try:
-        with open(path, newline="") as handle:
-            rows = list(csv.DictReader(handle))
-    except OSError as err:
-        raise UwdepthError(f"{path}: cannot read range file ({err.strerror})") from None
+    rows = list(csv.DictReader(io.StringIO(read_text(path, "range file"), newline="")))
     if not rows or not {"frame", "range_m"} <= set(rows[0]):
         raise UwdepthError(f"{path}: expected a CSV with columns frame, range_m (and optional u, v, radius)")
     out = {}
