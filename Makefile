@@ -9,28 +9,42 @@ export PATH := $(abspath $(BIN)):$(PATH)
 
 .PHONY: setup repro test test-all bench clean params
 
-$(VENV)/.installed: pyproject.toml
+# torch first, pinned: an unpinned torch pulls a multi-GB CUDA build. TORCH_INDEX picks the wheel
+# index: empty uses pip's own configuration (here, the CPU build); elsewhere name PyTorch's CPU or
+# CUDA index, e.g. `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu` (README: set-up).
+TORCH_VERSION ?= 2.13.0
+TORCH_INDEX ?=
+TORCH_FROM := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX),)
+
+$(VENV)/.torch:
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	# The pinned CPU-friendly torch first: an unpinned torch pulls a multi-GB CUDA build.
-	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test,export]'
+	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/pip install -q $(TORCH_FROM) torch==$(TORCH_VERSION)
+	touch $@
+
+# The pipeline's runtime (make repro) and, on top, what the tests need (make test).
+$(VENV)/.installed: pyproject.toml $(VENV)/.torch
+	$(BIN)/pip install -q -e '.[pipeline]'
+	$(BIN)/python -c "import torch; print('torch', torch.__version__, 'CUDA', torch.version.cuda or 'none')"
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml $(VENV)/.installed
+	$(BIN)/pip install -q -e '.[pipeline,export,test]'
 	touch $@
 
 setup: $(VENV)/.installed
 
-# params.yaml is checked before DVC runs anything: DVC itself runs no stage command with a name from it.
 repro: setup
 	$(BIN)/python -m uwdepth.config params.yaml
 	$(BIN)/dvc repro
 
-test: setup
+test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q
 
-test-all: setup
+test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m "slow or not slow"
 
-bench: setup
+bench: $(VENV)/.installed-test
 	$(BIN)/python -m uwdepth.tools.bench --out reports
 
 clean:

@@ -78,10 +78,18 @@ stages:
       - src/uwdepth/method
       - src/uwdepth/models
       - data/cache
-    params:
+    params:                         # exactly what the shared start reads: not the rows' train.steps, lr_step, workers, threads
       - pretrain
       - model
-      - train
+      - train.frame_ids
+      - train.batch_size
+      - train.lr
+      - train.lr_gamma
+      - train.seeds                 # its first seed
+      - train.checkpoint_every
+      - train.log_every
+      - train.device
+      - train.init_from
       - loss.smoothness
       - loss.automask
       - augment.color_jitter
@@ -128,8 +136,7 @@ stages:
         - data/models/${key}
         - reports/train/${key}.json:
             cache: false
-      plots:
-        - reports/train/${key}:
+        - reports/train/${key}:     # DVCLive curves and previews; `dvc plots show` overlays them (plots: below)
             cache: false
 
   evaluate_priors:
@@ -345,9 +352,30 @@ stages:
           cache: false
       - reports/claims.json:
           cache: false
-    metrics:
-      - reports/metrics.json:
-          cache: false
-    plots:
       - reports/figures:
           cache: false
+      - reports/curves:             # every run's curves in one table per term, for the overlays below
+          cache: false
+    metrics:                        # one file per row (rows/) and per claim (claims/): one line each
+      - reports/metrics:
+          cache: false
+
+# `dvc plots show`: one overlay per training term (every row and seed, and the shared start's two
+# phases; template in .dvc/plots/overlay.json) and the report's figures.
+plots:
+  - total loss:
+      template: overlay
+      x: step
+      y:
+        reports/curves/loss.tsv: loss
+  - reprojection term:
+      template: overlay
+      x: step
+      y:
+        reports/curves/reprojection.tsv: reprojection
+  - smoothness term:
+      template: overlay
+      x: step
+      y:
+        reports/curves/smoothness.tsv: smoothness
+  - reports/figures

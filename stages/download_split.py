@@ -1,5 +1,6 @@
 """Stage download_split: build data/raw from data.source and write the train/val/test lists."""
 
+import os
 import sys
 from pathlib import Path
 
@@ -19,7 +20,8 @@ def main(argv=None):
     with stage_outputs() as out:
         raw = out.dir(RAW)
         motion = sources.build_raw(cfg.source, cfg.synthetic, cfg.flsea, cfg.folder, raw, DOWNLOADS,
-                                   train_size=train_size, target_px=cfg.motion_target_px)
+                                   train_size=train_size, target_px=cfg.motion_target_px,
+                                   workers=len(os.sched_getaffinity(0)))
         source, scenes = layout.load_dataset(raw)
         split = layout.split_scenes(scenes, params.eval.test_frames, cfg.val_frames, cfg.train_only_scenes,
                                     min_train=len(params.train.frame_ids))

@@ -1,4 +1,4 @@
-"""Stage report: reports/ablation.{md,csv}, reports/claims.json, reports/metrics.json and the figures."""
+"""Stage report: reports/ablation.{md,csv}, reports/claims.json, reports/metrics/ and the figures."""
 
 import json
 import sys
@@ -13,7 +13,7 @@ from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.evaluation import claims as verdicts
 from uwdepth.evaluation import report
 from uwdepth.evaluation.evaluate import read_per_frame
-from uwdepth.evaluation.figures import FigureSettings, make_figures
+from uwdepth.evaluation.figures import FigureSettings, curve_tables, make_figures
 
 REPORTS = Path("reports")
 # The benchmark's own sanity check beside the paper's claims: does the network beat the mean map?
@@ -45,12 +45,13 @@ def main(argv=None):
     start = _json(REPORTS / "eval" / "start.json")
     extra = {name: e for name, e in (("start", start), ("uwnet", uwnet)) if "mean" in e}
     with stage_outputs() as out:
-        figures = out.dir(REPORTS / "figures")
+        figures, metrics, curves = (out.dir(REPORTS / name) for name in ("figures", "metrics", "curves"))
+        for term, table in curve_tables(tuple(params.ablations), tuple(params.train.seeds)).items():
+            table.to_csv(curves / f"{term}.tsv", sep="\t", index=False, float_format="%.6g")
         if all("skipped" in e for e in evals.values()):
             out.write_text(REPORTS / "ablation.md", "No ground-truth test split: evaluation skipped.\n")
             out.write_text(REPORTS / "ablation.csv", "")
             out.write_json(REPORTS / "claims.json", [])
-            out.write_json(REPORTS / "metrics.json", {})
             return 0
         tables = {name: _per_frame(name) for name, e in evals.items() if "mean" in e}
         claims = verdicts.evaluate_claims(tables)
@@ -60,7 +61,7 @@ def main(argv=None):
         rows = {name: params.ablation(name) for name in params.ablations}
         frame = report.ablation_frame({**evals, **extra}, rows, priors.get("rows"))
         out.write_json(REPORTS / "claims.json", claims)
-        out.write_json(REPORTS / "metrics.json", report.metrics_table({**evals, **extra}, claims))
+        report.write_metrics(metrics, report.metrics_files({**evals, **extra}, claims))
         out.write_text(REPORTS / "ablation.csv", frame.to_csv(index=False, float_format="%.5g"))
         captions = make_figures(figure_settings(params), {**evals, **extra}, figures)
         out.write_text(REPORTS / "ablation.md", report.ablation_document(frame, len(params.train.seeds), claims, checks,

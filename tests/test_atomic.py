@@ -148,3 +148,55 @@ def test_a_failed_rename_puts_every_old_output_back(tmp_path, monkeypatch):
     monkeypatch.setattr(atomic.os, "replace", real_replace)
     assert _outputs(tmp_path) == {"a": "old a", "b": "old b", "c": "old c"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c.json"]
+
+
+def test_a_failed_publish_also_removes_outputs_that_had_no_old_copy(tmp_path, monkeypatch):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "f.txt").write_text("old a")
+    real_replace, calls = os.replace, []
+
+    def flaky(src, dst):
+        calls.append(dst)
+        if len(calls) == 3:  # a moved aside, b (new) moved in, then a fails to move in
+            raise OSError(5, "I/O error")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", flaky)
+    with pytest.raises(OSError):
+        with atomic.stage_outputs() as out:
+            (out.dir(tmp_path / "a") / "f.txt").write_text("new a")
+            out.write_text(tmp_path / "b.json", "new b")
+    monkeypatch.setattr(atomic.os, "replace", real_replace)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"] and (tmp_path / "a" / "f.txt").read_text() == "old a"
+
+
+def test_recovery_finishes_an_undo_and_never_acts_on_a_foreign_plan(tmp_path):
+    (tmp_path / "a").mkdir()
+    staged = tmp_path / ".tmp-a~x1"
+    retired = tmp_path / ".old-a~x2"
+    staged.mkdir()
+    (staged / "f.txt").write_text("new")
+    os.replace(tmp_path / "a", retired)  # killed while undoing: the old copy is still aside
+    plan = [{"target": str(tmp_path / "a"), "staged": str(staged), "retired": str(retired), "had_old": True}]
+    (tmp_path / ".publish~1.json").write_text(json.dumps({"pid": 0, "state": "back", "plan": plan}))
+    outside = tmp_path.parent / f"{tmp_path.name}-victim"
+    outside.mkdir(exist_ok=True)
+    foreign = [{"target": str(outside), "staged": str(staged), "retired": str(outside), "had_old": True}]
+    (tmp_path / ".publish~2.json").write_text(json.dumps({"pid": 0, "state": "forward", "plan": foreign}))
+    (tmp_path / ".publish~3.json").write_text("[1]")
+    assert atomic.recover_publishes(tmp_path) == 1
+    assert (tmp_path / "a").is_dir() and not staged.exists() and not retired.exists()  # the undo finished
+    assert outside.is_dir()  # a plan reaching outside its folder is never acted on
+    assert sorted(p.name for p in tmp_path.glob(".publish~*")) == [".publish~2.json", ".publish~3.json"]
+
+
+def test_recovery_moves_aside_a_target_put_back_after_the_kill(tmp_path):
+    """Killed after the old output moved aside; a checkout then put an old copy back at the target."""
+    staged, retired = tmp_path / ".tmp-a~s", tmp_path / ".old-a~r"
+    for folder, text in ((staged, "new"), (retired, "old"), (tmp_path / "a", "checked out")):
+        folder.mkdir()
+        (folder / "f.txt").write_text(text)
+    plan = [{"target": str(tmp_path / "a"), "staged": str(staged), "retired": str(retired), "had_old": True}]
+    (tmp_path / ".publish~1.json").write_text(json.dumps({"pid": 0, "state": "forward", "plan": plan}))
+    atomic.atomic_write_text(tmp_path / "other.txt", "x")
+    assert (tmp_path / "a" / "f.txt").read_text() == "new" and not list(tmp_path.glob(".publish~*"))

@@ -69,12 +69,18 @@ def test_predict_folder_png_units_match_the_network(model_dir, tmp_path):
     assert (out / "contact_sheet.png").exists() and len(list((out / "preview").iterdir())) == 3
 
 
-def test_predict_video_with_range_scale_and_pointcloud(model_dir, tmp_path):
+def _video(tmp_path, frames: int):
+    """A 64x32 MJPG video of random frames."""
     video = tmp_path / "dive.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 32))
-    for k in range(4):
+    for k in range(frames):
         writer.write(np.random.default_rng(k).integers(0, 255, (32, 64, 3), dtype=np.uint8))
     writer.release()
+    return video
+
+
+def test_predict_video_with_range_scale_and_pointcloud(model_dir, tmp_path):
+    video = _video(tmp_path, 4)
     ranges = tmp_path / "ranges.csv"
     with open(ranges, "w", newline="") as handle:
         w = csv.writer(handle)
@@ -129,7 +135,7 @@ def test_export_round_trip_and_onnx_predict(model_dir, tmp_path):
     out = tmp_path / "export"
     assert cli.main(["export", "--model", str(model_dir), "--out", str(out)]) == 0
     report = json.loads((out / "export.json").read_text())
-    assert report["onnx_max_abs_diff"] < 1e-4 and report["torchscript_max_abs_diff"] < 1e-4
+    assert report["onnx_max_abs_diff"] < 1e-4 and report["pt2_max_abs_diff"] < 1e-4
     frames = _frames_folder(tmp_path, n=1)
     cli.main(["predict", str(frames), "--model", str(model_dir), "--out", str(tmp_path / "torch"), "--npy"])
     cli.main(["predict", str(frames), "--model", str(model_dir), "--out", str(tmp_path / "onnx"), "--npy",
@@ -149,8 +155,8 @@ def test_sweep_points_from_exp_show_json(tmp_path):
     def exp(alpha, abs_rel):
         return {"rev": "abc1234", "name": f"exp-{alpha}", "data": {
             "params": {"params.yaml": {"data": {"ablations": {"full": {"loss": {"alpha": alpha}}}}}},
-            "metrics": {"reports/metrics.json": {"data": {"rows": {"full": {"abs_rel": abs_rel, "rmse": 2.0,
-                                                                            "bg_error": 1.0, "bg_ratio": 0.5}}}}}}}
+            "metrics": {"reports/metrics/rows/full.json": {"data": {"abs_rel": abs_rel, "rmse": 2.0,
+                                                                    "bg_error": 1.0, "bg_ratio": 0.5}}}}}
     shown = [{**exp(0.1, 0.2), "experiments": [{"revs": [exp(0.05, 0.25)]}, {"revs": [exp(0.3, 0.22)]}]}]
     points = sweep_points(shown, "ablations.full.loss.alpha", "full")
     assert [p["value"] for p in points] == [0.05, 0.1, 0.3]
@@ -169,10 +175,58 @@ def test_range_rows_match_video_frames_by_number_and_refuse_bad_radius(tmp_path)
 
 
 def test_a_refused_predict_leaves_no_output_folder(model_dir, tmp_path):
-    frames = _frames_folder(tmp_path, n=2)
+    frames = _frames_folder(tmp_path, n=3)
     ranges = tmp_path / "r.csv"
-    ranges.write_text("frame,range_m\nf000,2.0\n")  # no row for f001: refused there
-    with pytest.raises(Exception, match="no range for frame f001"):
+    ranges.write_text("frame,range_m\nf000,2.0\n")  # f002 lies 2 frames from the only logged range
+    with pytest.raises(Exception, match=r"frame f002 is 2 frames after the last logged range \(f000\), more than"):
         cli.main(["predict", str(frames), "--model", str(model_dir), "--out", str(tmp_path / "out"),
-                  "--scale", "range", str(ranges)])
+                  "--scale", "range", str(ranges), "--max-gap", "1"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frames", "r.csv"]
+
+
+def test_a_range_log_of_every_fifth_frame_scales_every_frame(model_dir, tmp_path):
+    video = _video(tmp_path, 13)
+    ranges = tmp_path / "altimeter.csv"
+    ranges.write_text("frame,range_m\n0,2.0\n5,3.0\n10,4.0\n")  # as a DVL log sits beside a video
+    out = tmp_path / "out"
+    assert cli.main(["predict", str(video), "--model", str(model_dir), "--out", str(out), "--npy",
+                     "--scale", "range", str(ranges)]) == 0
+    frames = json.loads((out / "scale.json").read_text())["frames"]
+    assert len(frames) == 13 and len(list((out / "depth").iterdir())) == 13
+    assert [frames[f"{k:08d}"]["how"] for k in (0, 1, 5, 7, 10, 12)] == \
+        ["measured", "interpolated", "measured", "interpolated", "measured", "nearest"]
+    assert frames["00000000"]["source"] == "range 2.0 m at the centre pixel"
+    s5, s10 = frames["00000005"]["scale"], frames["00000010"]["scale"]
+    assert frames["00000007"]["scale"] == pytest.approx(s5 + 0.4 * (s10 - s5))  # linear in frame position
+    assert frames["00000012"]["scale"] == s10
+    depth = np.load(out / "npy" / "00000005.npy")
+    assert np.median(depth[14:19, 30:35]) == pytest.approx(3.0, rel=1e-5)  # the centre window at the logged range
+
+
+def test_help_answers_without_loading_torch_or_opencv():
+    import subprocess
+    import sys
+
+    code = ("import sys, contextlib, io\nfrom uwdepth.tools import cli\n"
+            "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+            "    cli.main(['predict', '--help'])\n"
+            "print(sorted(m for m in ('torch', 'cv2', 'pandas', 'matplotlib') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "[]"
+    version = subprocess.run([sys.executable, "-m", "uwdepth.tools.cli", "--version"], capture_output=True, text=True)
+    assert version.stdout.strip().startswith("uwdepth ")
+
+
+def test_the_cli_pixel_cap_is_the_readers_default():
+    from uwdepth.tools.cli import DEFAULT_MAX_PIXELS
+
+    assert DEFAULT_MAX_PIXELS == layout.DEFAULT_MAX_PIXELS
+
+
+def test_a_row_seed_is_chosen_explicitly(tmp_path):
+    for seed in (0, 1, 10):
+        (tmp_path / "full" / f"s{seed}").mkdir(parents=True)
+    assert predict.model_folder("full", tmp_path, seed=10) == tmp_path / "full" / "s10"
+    assert predict.model_folder("full", tmp_path) == tmp_path / "full" / "s0"
+    with pytest.raises(Exception, match=r"no seed 2 \(trained: 0, 1, 10\)"):
+        predict.model_folder("full", tmp_path, seed=2)

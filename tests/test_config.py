@@ -62,13 +62,14 @@ def test_a_bad_row_override_names_the_row_and_key(row, message):
 
 def test_the_dataclass_defaults_are_the_shipped_params():
     """One source of defaults: what conf/ composes (params.yaml, checked against conf/ in
-    test_profiles) is what the typed config holds when a key is left out."""
+    test_profiles) is what the typed config holds when a key is left out. The rows themselves
+    live in conf/config.yaml alone (the dataclasses hold none)."""
     shipped, default = load_params(REPO / "params.yaml"), Params()
-    assert set(shipped.ablations) == set(default.ablations)
-    for name in shipped.ablations:
-        assert shipped.ablation(name) == default.ablation(name), name
+    assert default.ablations == {}
     strip = lambda p: {k: v for k, v in dataclasses.asdict(p).items() if k != "ablations"}  # noqa: E731
     assert strip(shipped) == strip(default)
+    with pytest.raises(ConfigError, match="at least one training run"):
+        parse_params({})
 
 
 @pytest.mark.parametrize("override, message", [

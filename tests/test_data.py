@@ -205,7 +205,8 @@ def _run_stage(workdir: Path, stage: str) -> subprocess.CompletedProcess:
 
 
 def test_stage_refuses_bad_flsea_root_and_keeps_outputs(tmp_path):
-    (tmp_path / "params.yaml").write_text(f"data:\n  source: flsea\n  flsea:\n    root: {tmp_path / 'nowhere'}\n")
+    (tmp_path / "params.yaml").write_text(f"data:\n  source: flsea\n  flsea:\n    root: {tmp_path / 'nowhere'}\n"
+                                          "ablations:\n  full: {}\n")
     (tmp_path / "data" / "raw").mkdir(parents=True)
     (tmp_path / "data" / "raw" / "keep.txt").write_text("previous output")
     result = _run_stage(tmp_path, "download_split")
@@ -222,7 +223,8 @@ def test_stage_splits_flsea_root(tmp_path):
         write_flsea_scene(root, scene, frames=10, size=(121, 76))
     (tmp_path / "params.yaml").write_text(
         "data:\n  source: flsea\n  val_frames: 2\n  train_only_scenes: [horse_canyon]\n"
-        f"  flsea:\n    root: {root}\n    scenes: [horse_canyon, tiny_canyon]\neval:\n  test_frames: 3\n")
+        f"  flsea:\n    root: {root}\n    scenes: [horse_canyon, tiny_canyon]\neval:\n  test_frames: 3\n"
+        "ablations:\n  full: {}\n")
     result = _run_stage(tmp_path, "download_split")
     assert result.returncode == 0, result.stderr
     test = (tmp_path / "data" / "splits" / "test.txt").read_text().split()

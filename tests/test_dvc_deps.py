@@ -86,3 +86,17 @@ def test_no_stage_can_be_restored_from_the_run_cache_instead_of_running():
         outs = stage.get("do", stage).get("outs", [])
         uncached = [o for o in outs if isinstance(o, dict) and next(iter(o.values())).get("cache") is False]
         assert uncached, f"{name}: every plain output is cached"
+
+
+ROW_ONLY_TRAIN = ("train.steps", "train.lr_step", "train.workers", "train.threads")
+
+
+def test_the_shared_start_tracks_none_of_the_rows_own_params():
+    """pretrain reads train.frame_ids, lr, ... but not the rows' schedule or their parallelism: a
+    change of those re-runs the rows, never the 14-minute shared start."""
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    tracked = stages["pretrain"]["params"]
+    assert "train" not in tracked and not set(ROW_ONLY_TRAIN) & set(tracked)
+    assert "ablations" not in tracked and not any(p.startswith(("loss.lvw", "loss.corr", "loss.alpha")) for p in tracked)
+    for key in ROW_ONLY_TRAIN:  # ... while the rows do track them
+        assert "train" in stages["train"]["do"]["params"] or key in stages["train"]["do"]["params"]

@@ -58,7 +58,7 @@ def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
     data = json.loads((work / "reports" / "data.json").read_text())
     if label == "(a)":
         assert params["data"]["source"] == "flsea" and params["model"]["encoder"] == "hrnet18"
-        assert json.loads((work / "reports" / "metrics.json").read_text())["rows"]["full"]["abs_rel"] > 0
+        assert json.loads((work / "reports" / "metrics" / "rows" / "full.json").read_text())["abs_rel"] > 0
     else:
         assert params["data"]["source"] == "folder" and data["frame_step"]["dive"]["chosen"] > 1
         assert (work / "data" / "models" / "full" / "s0" / "model.json").exists()
@@ -107,8 +107,7 @@ def test_uwnet_row_through_dvc_repro(tmp_path):
     assert result["ablation"] == "uwnet" and 0 < result["mean"]["abs_rel"] < 10
     assert "convention" in result
     run_cmd(["dvc", "repro"], work, env_extra=ENV)
-    metrics = json.loads((work / "reports" / "metrics.json").read_text())
-    assert "uwnet" in metrics["rows"]
+    assert (work / "reports" / "metrics" / "rows" / "uwnet.json").exists()
     table = (work / "reports" / "ablation.md").read_text()
     assert "| uwnet |" in table
 

@@ -46,8 +46,8 @@ def test_two_queued_experiments_run_at_once(tmp_path):
         for exp in commit.get("experiments") or []:
             for rev in exp.get("revs", []):
                 data = rev.get("data", {})
-                metrics = data.get("metrics", {}).get("reports/metrics.json", {}).get("data", {})
+                metrics = data.get("metrics", {}).get("reports/metrics/rows/full.json", {}).get("data", {})
                 if metrics:
-                    values.append(metrics["rows"]["full"])
+                    values.append(metrics)
     assert len(values) == 2 and values[0] != values[1]
     assert "up to date" in run_cmd(["dvc", "status"], work) or run_cmd(["dvc", "status"], work).strip() == ""

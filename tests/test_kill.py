@@ -75,7 +75,7 @@ STAGES = [  # stage, the staging sibling that shows it has started writing, its 
     ("preprocess", "data/.tmp-cache~*", ["data/cache", "reports/preprocess.json"]),
     ("evaluate@baseline", "data/eval/.tmp-baseline~*", ["data/eval/baseline", "reports/eval/baseline.json"]),
     ("report", "reports/.tmp-figures~*", ["reports/figures", "reports/ablation.md", "reports/ablation.csv",
-                                          "reports/claims.json", "reports/metrics.json"]),
+                                          "reports/claims.json", "reports/metrics", "reports/curves"]),
 ]
 
 
@@ -163,7 +163,7 @@ def test_a_publish_killed_between_two_renames_leaves_old_or_new(project, tmp_pat
     from uwdepth import atomic
 
     snapshot(project, REPORT_OUTPUTS, tmp_path / "new")
-    env = {**os.environ, **ENV, atomic.FAULT_ENV: "7",  # 5 outputs: 5 moved aside, then killed after 2 moved in
+    env = {**os.environ, **ENV, atomic.FAULT_ENV: "8",  # 6 outputs: 6 moved aside, then killed after 2 moved in
            "PATH": f"{os.path.dirname(sys.executable)}:{os.environ['PATH']}"}
     # The stage run alone: the kill lands inside the publish, and the journal finishes it.
     _mark_old(project)
@@ -174,9 +174,11 @@ def test_a_publish_killed_between_two_renames_leaves_old_or_new(project, tmp_pat
     assert atomic.recover_publishes(project / "reports") == 1  # what the next write in reports/ does first
     assert [out for out in REPORT_OUTPUTS if not same_tree(project / out, tmp_path / "new" / out)] == []
     assert leftovers(project) == []
-    # Under dvc repro: killed the same way, the next `dvc repro` ends with the new outputs and a clean status.
+    # Under dvc repro, which deletes the old outputs before the stage runs: killed after 3 of the 6
+    # renames, the next `dvc repro` ends with the new outputs and a clean status.
     _mark_old(project)
-    killed = subprocess.run(["dvc", "repro", "-f", "-s", "report"], cwd=project, env=env, capture_output=True)
+    killed = subprocess.run(["dvc", "repro", "-f", "-s", "report"], cwd=project, env={**env, atomic.FAULT_ENV: "3"},
+                            capture_output=True)
     assert killed.returncode != 0
     run_cmd(["dvc", "repro", "report"], project, env_extra=ENV)
     assert [out for out in REPORT_OUTPUTS if not same_tree(project / out, tmp_path / "new" / out)] == []

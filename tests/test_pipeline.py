@@ -17,8 +17,9 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     for name in params["ablations"]:
         assert f"| {name} |" in table
     assert "ULAP prior" in table and "UW-Net" in table
-    metrics = json.loads((work / "reports" / "metrics.json").read_text())
-    assert set(metrics["rows"]) == {"start", *params["ablations"]} and {"bg_error", "bg_ratio"} <= set(metrics["rows"]["full"])
+    rows = {p.stem: json.loads(p.read_text()) for p in (work / "reports" / "metrics" / "rows").iterdir()}
+    assert set(rows) == {"start", *params["ablations"]} and {"bg_error", "bg_ratio"} <= set(rows["full"])
+    assert len(list((work / "reports" / "metrics" / "claims").iterdir())) == 10
     claims = json.loads((work / "reports" / "claims.json").read_text())
     assert {c["verdict"] for c in claims} <= {"reproduced", "contradicted", "inconclusive"} and len(claims) == 10
     assert set(claims[0]) >= {"claim", "metric", "rows", "delta_mean", "ci_low", "ci_high", "verdict"}
@@ -26,8 +27,14 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     for figure in ("qualitative", "lvw", "homomorphic", "ulap_scatter", "background_masks", "frame_gap",
                    "training_curves"):
         assert (work / "reports" / "figures" / f"{figure}.png").stat().st_size > 1000
-    shown = run_cmd(["dvc", "metrics", "show"], work)
-    assert "reports/metrics.json" in shown and "rows.full.abs_rel" in shown and "reports/data.json" not in shown
+    shown = run_cmd(["dvc", "metrics", "show", "--md"], work)
+    assert "reports/metrics/rows/full.json" in shown and "reports/data.json" not in shown
+    assert max(len(line) for line in shown.splitlines()) <= 200  # one line per row and claim, fits a screen
+    plots = json.loads(run_cmd(["dvc", "plots", "show", "--json"], work))["data"]
+    assert 3 <= len(plots) <= 12, sorted(plots)  # a handful: one overlay per term, and the figures
+    loss = next(v for k, v in plots.items() if "loss" in k)
+    runs = {point["run"] for point in loss[0]["content"]["data"]["values"]}
+    assert {"pretrain/in_air", "full/s0"} <= runs and len(runs) >= 3  # rows and seeds overlaid in one plot
 
     assert "Data and pipelines are up to date" in run_cmd(["dvc", "repro"], work)
     run_cmd(["git", "add", "-A"], work)
@@ -38,5 +45,8 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     assert yaml.safe_load((work / "params.yaml").read_text())["ablations"]["full"]["loss"]["alpha"] == 0.05
     ran = {line.split("'")[1] for line in rerun.splitlines() if line.startswith("Running stage")}
     assert ran == {"train@full", "evaluate@full", "report"}, ran
+    steps = run_cmd(["dvc", "exp", "run", "-S", "train.steps=3", "-S", "train.workers=1"], work)
+    ran = {line.split("'")[1] for line in steps.splitlines() if line.startswith("Running stage")}
+    assert "pretrain" not in ran and "preprocess" not in ran and "train@full" in ran, ran
     diff = run_cmd(["dvc", "metrics", "diff", "--all"], work)
-    assert "reports/metrics.json" in diff and "rows.full.abs_rel" in diff
+    assert "reports/metrics/rows/full.json" in diff and "abs_rel" in diff

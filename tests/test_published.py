@@ -190,3 +190,23 @@ def test_uwdepth_predict_takes_a_published_folder_as_it_is(monodepth2, tmp_path)
     cv2.imwrite(str(frames / "f0.png"), np.full((64, 96, 3), 90, np.uint8))
     assert cli.main(["predict", str(frames), "--model", str(folder), "--out", str(tmp_path / "out"), "--npy"]) == 0
     assert np.load(tmp_path / "out" / "npy" / "f0.npy").shape == (64, 96)
+
+
+def test_uwdepth_export_takes_a_published_folder_and_a_failed_export_leaves_nothing(monodepth2, tmp_path):
+    import json
+
+    from uwdepth.errors import UwdepthError
+    from uwdepth.tools import cli
+
+    encoder = monodepth2.ResnetEncoder(18, False)
+    decoder = monodepth2.DepthDecoder(encoder.num_ch_enc, scales=range(4))
+    folder = tmp_path / "mono_640x192"
+    folder.mkdir()
+    torch.save({**encoder.state_dict(), "height": 64, "width": 96, "use_stereo": False}, folder / "encoder.pth")
+    torch.save(decoder.state_dict(), folder / "depth.pth")
+    with pytest.raises(UwdepthError, match="multiples of 32"):
+        cli.main(["export", "--model", str(folder), "--out", str(tmp_path / "bad"), "--height", "50"])
+    assert not (tmp_path / "bad").exists() and not list(tmp_path.glob(".tmp-*"))
+    assert cli.main(["export", "--model", str(folder), "--out", str(tmp_path / "export")]) == 0
+    assert json.loads((tmp_path / "export" / "model.json").read_text())["published"] is True
+    assert {"depth.pt2", "depth.onnx", "export.json"} <= {p.name for p in (tmp_path / "export").iterdir()}

@@ -13,8 +13,8 @@ import pytest
 import torch
 import yaml
 
-from conftest import REPO, make_project, run_cmd
-from uwdepth import atomic
+from conftest import REPO, make_project, run_cmd, tiny_overrides
+from uwdepth import atomic, textfiles
 from uwdepth.config import load_params, stage_row
 from uwdepth.data import layout, sources
 from uwdepth.errors import ConfigError, UwdepthError
@@ -192,10 +192,25 @@ def test_published_folders_with_bad_metadata_or_entries_are_one_line(tmp_path):
         ckpt.load_depth_model(tmp_path)
 
 
+# ---------------------------------------------------------------- locks
+def test_the_lock_counts_no_bytecode():
+    """Every folder dep in dvc.lock counts exactly the files git tracks there (no __pycache__)."""
+    lock = yaml.safe_load((REPO / "dvc.lock").read_text())["stages"]
+    tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True).stdout.split()
+    for name, stage in lock.items():
+        for dep in stage.get("deps", []):
+            if dep["path"].startswith("src/") and "nfiles" in dep:
+                files = [f for f in tracked if f.startswith(dep["path"] + "/")]
+                assert dep["nfiles"] == len(files), f"{name}: {dep['path']} counts {dep['nfiles']}, git {len(files)}"
+
+
 @pytest.mark.slow
 def test_hostile_row_names_run_nothing_through_dvc(tmp_path):
+    """With the stages before the rows up to date (none of them tracks the rows), DVC goes straight
+    to train@<row>: a name interpolated into its command would run in the shell there."""
     hostile = ["x;touch pwned", "y$(touch pwned2)", "z`touch pwned3`", "w'touch pwned4'"]
     work, params = make_project(tmp_path, profiles=True)
+    run_cmd(["dvc", "repro", "pretrain"], work, timeout=1800)
     for name in hostile:
         params["ablations"] = {name: {"loss": {"alpha": 0.1}}}
         (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
@@ -203,6 +218,58 @@ def test_hostile_row_names_run_nothing_through_dvc(tmp_path):
         conf = yaml.safe_load((work / "conf" / "config.yaml").read_text())
         conf["ablations"] = {name: {}}
         (work / "conf" / "config.yaml").write_text(yaml.safe_dump(conf, sort_keys=False))
-        run_cmd(["dvc", "exp", "run"], work, check=False, timeout=1800)
-        assert not list(work.glob("pwned*")) and not list(tmp_path.glob("pwned*")), name
+        run_cmd(["dvc", "exp", "run", *tiny_overrides()], work, check=False, timeout=1800)
+        assert not list(work.rglob("pwned*")) and not list(tmp_path.glob("pwned*")), name
     assert not os.path.exists("pwned")
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"{[1]: 2}\n", "a key must be a plain value"),
+    (b"1: a\ntrue: b\n", "duplicate key"),  # one key once loaded: the second would silently win
+])
+def test_yaml_keys_are_plain_and_distinct(tmp_path, content, message):
+    path = tmp_path / "f.yaml"
+    path.write_bytes(content)
+    with pytest.raises(UwdepthError, match=message):
+        textfiles.load_yaml(path)
+
+
+@pytest.mark.parametrize("content, message", [
+    ("\ufeffframe,range_m\nf0,2.0\n", None),  # a spreadsheet's byte-order mark
+    ("range_m,frame\n2.0\n", "line 2: no frame name"),
+    ("frame,range_m\nf0,2.0\nf0,3.0\n", "frame f0 is logged twice"),
+    ("frame,range_m\nf0,\"" + "x" * 200_000 + "\"\n", "not a readable CSV"),
+])
+def test_range_logs_with_odd_rows_are_one_line(tmp_path, content, message):
+    path = tmp_path / "ranges.csv"
+    path.write_text(content)
+    if message is None:
+        assert predict.read_range_csv(path) == {"f0": (2.0, None, None, 2)}
+    else:
+        with pytest.raises(UwdepthError, match=message):
+            predict.read_range_csv(path)
+
+
+def test_json_with_a_huge_integer_is_one_line(tmp_path):
+    (tmp_path / "model.json").write_text('{"height": ' + "9" * 5000 + "}")
+    with pytest.raises(UwdepthError, match="cannot be read"):
+        textfiles.load_json(tmp_path / "model.json")
+
+
+@pytest.mark.parametrize("entry, message", [
+    ("[1, 2]", "needs a relative path inside the folder"),
+    ("{path: /etc, intrinsics: {}}", "needs a relative path inside the folder"),
+    ("{path: ../x, intrinsics: {}}", "needs a relative path inside the folder"),
+    ("{path: a/a, intrinsics: {}, every: x}", "every must be a whole number"),
+])
+def test_a_malformed_dataset_index_is_one_line(tmp_path, entry, message):
+    (tmp_path / layout.DATASET_FILE).write_text(f"source: synthetic\nscenes:\n  a: {entry}\n")
+    with pytest.raises(UwdepthError, match=message):
+        layout.load_dataset(tmp_path)
+
+
+def test_a_null_section_in_a_row_is_refused_rather_than_reset():
+    from uwdepth.config import parse_params
+
+    with pytest.raises(ConfigError, match="ablations.r.loss.lvw must be a mapping, got None"):
+        parse_params({"ablations": {"r": {"loss": {"lvw": None}}}})

@@ -56,3 +56,19 @@ def test_mean_flow_of_identical_poses_is_zero():
     moved = np.eye(4)
     moved[0, 3] = 0.3  # sideways by 0.3 m at 3 m depth: fx * 0.1 pixels
     assert summary.mean_flow(depth, K, np.eye(4), moved) == pytest.approx(K[0, 0] * 0.1, rel=1e-6)
+
+
+def test_scenes_rendered_side_by_side_are_byte_for_byte_a_one_process_render(tmp_path):
+    import hashlib
+
+    def tree(root):
+        digest = hashlib.sha256()
+        for path in sorted(p for p in root.rglob("*") if p.is_file()):
+            digest.update(str(path.relative_to(root)).encode() + path.read_bytes())
+        return digest.hexdigest()
+
+    cfg = SyntheticConfig(scenes=2, frames=4, width=64, height=48)
+    for workers in (1, 2):
+        (tmp_path / str(workers)).mkdir()
+        sources.build_synthetic(cfg, tmp_path / str(workers), progress=False, workers=workers)
+    assert tree(tmp_path / "1") == tree(tmp_path / "2")

@@ -130,81 +130,146 @@ def _fault(done: int) -> None:
             os._exit(137)
 
 
+def _journal_home(targets: list[Path]) -> Path:
+    """Where a publish's journal goes: the deepest folder holding every target, so that every
+    path of the plan lies inside it (recovery refuses a plan reaching outside its folder)."""
+    return Path(os.path.commonpath([str(t.parent.absolute()) for t in targets]))
+
+
 def publish(moves: dict[Path, Path]) -> None:
     """Move every staged path (value) onto its target (key), all or nothing, durably.
 
-    A journal beside the first target records the plan first; then every existing target moves
-    aside (``.old-``), every staged copy moves in, and only then are the old copies deleted. An
-    error on the way puts the old copies back; a kill leaves the journal, from which the next
-    staging of an output in that folder finishes the publish (:func:`recover_publishes`)."""
-    moves = {Path(t): Path(s) for t, s in moves.items()}
+    A journal in the folder holding every target records the plan first; then every existing
+    target moves aside (``.old-``) and every staged copy moves in. That is the point of no return:
+    the journal goes, then the old copies. An error before it puts the old copies back (the
+    journal says so first, in case that is killed too); a kill leaves the journal, from which the
+    next staging of an output in or below its folder finishes the publish (:func:`recover_publishes`)."""
+    moves = {Path(t).absolute(): Path(s).absolute() for t, s in moves.items()}
     if not moves:
         return
     for staged in moves.values():
         _fsync_tree(staged)
-    first = next(iter(moves))
-    plan = [{"target": str(t.absolute()), "staged": str(s.absolute()),
-             "retired": str(_retired_name(t).absolute())} for t, s in moves.items()]
-    journal = Path(tempfile.mkstemp(prefix=f"{JOURNAL}{MARK}", suffix=".json", dir=first.parent)[1])
-    journal.write_text(json.dumps(plan))
-    _fsync(journal)
+    plan = [{"target": str(t), "staged": str(s), "retired": str(_retired_name(t)), "had_old": os.path.lexists(t)}
+            for t, s in moves.items()]
+    journal = _write_journal(_journal_home(list(moves)), {"pid": os.getpid(), "state": "forward", "plan": plan})
     try:
-        _roll_forward(plan)
+        _move_in(plan)
     except BaseException:
+        _write_journal_at(journal, {"pid": os.getpid(), "state": "back", "plan": plan})
         _roll_back(plan)
         journal.unlink(missing_ok=True)
         raise
+    for folder in {Path(e["target"]).parent for e in plan}:
+        _fsync(folder)
     journal.unlink(missing_ok=True)
-    _fsync(first.parent)
+    for entry in plan:  # past the point of no return: a failure here only leaves an .old- copy behind
+        _discard(Path(entry["retired"]))
+
+
+def _write_journal(folder: Path, content: dict) -> Path:
+    fd, name = tempfile.mkstemp(prefix=f"{JOURNAL}{MARK}", suffix=".json", dir=folder)
+    os.close(fd)
+    return _write_journal_at(Path(name), content)
+
+
+def _write_journal_at(path: Path, content: dict) -> Path:
+    path.write_text(json.dumps(content))
+    _fsync(path)
+    return path
 
 
 def _retired_name(target: Path) -> Path:
     return target.parent / f"{RETIRED}{target.name}{MARK}{os.urandom(4).hex()}"
 
 
-def _roll_forward(plan: list[dict]) -> None:
-    """Carry a journal's plan out from wherever it stopped (each step is skipped once done)."""
+def _move_in(plan: list[dict]) -> None:
+    """Carry a plan out from wherever it stopped (each step is skipped once done): every old
+    output aside, then every staged copy in."""
     renames = 0
-    for entry in plan:  # every old output aside
+    for entry in plan:
         target, staged, retired = (Path(entry[k]) for k in ("target", "staged", "retired"))
         if os.path.lexists(staged) and os.path.lexists(target) and not os.path.lexists(retired):
             os.replace(target, retired)
             renames += 1
             _fault(renames)
-    for entry in plan:  # every new output in
+    for entry in plan:
         target, staged = Path(entry["target"]), Path(entry["staged"])
         if os.path.lexists(staged):
-            if os.path.lexists(target) and not target.is_dir():
-                target.unlink()  # a file in the way of a folder (or the reverse) from outside the plan
+            if os.path.lexists(target):  # put back from outside the plan (a checkout) after the kill
+                os.replace(target, _retired_name(target))
             os.replace(staged, target)
             renames += 1
             _fault(renames)
-    for entry in plan:
-        _discard(Path(entry["retired"]))
 
 
 def _roll_back(plan: list[dict]) -> None:
-    """Undo a plan that failed with an error: staged copies back aside, old outputs back in place."""
+    """Undo a plan that failed before its point of no return: new outputs back out (also those
+    that had no old copy), old outputs back in place."""
     for entry in reversed(plan):
         target, staged, retired = (Path(entry[k]) for k in ("target", "staged", "retired"))
-        if os.path.lexists(retired):
-            if os.path.lexists(target) and not os.path.lexists(staged):
-                os.replace(target, staged)
+        moved_in = os.path.lexists(target) and not os.path.lexists(staged) and (
+            os.path.lexists(retired) or not entry.get("had_old", True))
+        if moved_in:
+            os.replace(target, staged)
+        if os.path.lexists(retired) and not os.path.lexists(target):
             os.replace(retired, target)
         _discard(staged)
 
 
+def _read_plan(journal: Path) -> dict | None:
+    """A journal's content if it is a plan whose every path is an output, a staged or a retired
+    sibling inside the journal's folder; None otherwise (left alone, never acted on)."""
+    try:
+        content = json.loads(journal.read_text())
+        plan = content["plan"]
+        home = journal.parent.absolute()
+        for entry in plan:
+            target, staged, retired = (Path(entry[k]) for k in ("target", "staged", "retired"))
+            if home != target.parent and home not in target.parents:
+                return None
+            for sibling, prefix in ((staged, STAGING), (retired, RETIRED)):
+                if sibling.parent != target.parent or not sibling.name.startswith(prefix + target.name + MARK):
+                    return None
+        return content
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _alive(pid) -> bool:
+    if not isinstance(pid, int) or pid <= 0 or pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # another user's process
+    return True
+
+
 def recover_publishes(folder: Path) -> int:
-    """Finish every publish a killed process left journalled in folder. Returns how many."""
-    journals = sorted(Path(folder).glob(f"{glob.escape(JOURNAL + MARK)}*.json")) if Path(folder).is_dir() else []
-    for journal in journals:
-        try:
-            plan = json.loads(journal.read_text())
-        except (OSError, ValueError):
-            plan = []  # killed while the journal itself was written: nothing had moved yet
-        _roll_forward(plan)
-        journal.unlink(missing_ok=True)
-    return len(journals)
+    """Finish (or, where it was being undone, undo) every publish a killed process left journalled
+    in folder or in a folder above it up to the working folder. Journals of a process still
+    running are left to it. Returns how many were recovered."""
+    folder = Path(folder).absolute()
+    cwd = Path.cwd().absolute()
+    homes = [folder, *(p for p in folder.parents if p == cwd or cwd in p.parents)] if cwd in (folder, *folder.parents) \
+        else [folder]
+    recovered = 0
+    for home in homes:
+        for journal in sorted(home.glob(f"{glob.escape(JOURNAL + MARK)}*.json")) if home.is_dir() else []:
+            content = _read_plan(journal)
+            if content is None or _alive(content.get("pid")):
+                continue
+            if content.get("state") == "back":
+                _roll_back(content["plan"])
+            else:
+                _move_in(content["plan"])
+            journal.unlink(missing_ok=True)
+            for entry in content["plan"]:
+                _discard(Path(entry["retired"]))
+            recovered += 1
+    return recovered
 
 
 class StagedOutputs:
@@ -274,7 +339,11 @@ def check_user_output(out: str | Path, inputs: tuple[str | Path, ...] = ()) -> P
     real = where.resolve()
     if where.is_symlink() or (where.exists() and not where.is_dir()):
         raise UwdepthError(f"--out {out}: an existing file or link; name a new folder")
-    protected = {Path.cwd().resolve(), Path(real.anchor), Path.home().resolve()}
+    protected = {Path.cwd().resolve(), Path(real.anchor)}
+    try:
+        protected.add(Path.home().resolve())
+    except (RuntimeError, KeyError):  # no HOME and no passwd entry (a container's arbitrary user)
+        pass
     if any(real == p or real in p.parents for p in protected):
         raise UwdepthError(f"--out {out}: the working folder, the home folder, the root or a folder above them; "
                            "name a new folder")
@@ -297,6 +366,7 @@ def user_output(out: str | Path, inputs: tuple[str | Path, ...], command: str) -
         folder = outputs.dir(Path(target).expanduser())
         (folder / OUTPUT_MARKER).write_text(to_json({"written_by": f"uwdepth {command}"}))
         yield folder
+        check_user_output(out, inputs)  # again: something may have appeared at --out during a long run
 
 
 @contextlib.contextmanager

@@ -214,20 +214,6 @@ class AblationRow:
     augment: dict[str, Any] | None = None
 
 
-def _row(loss=None, augment=None) -> AblationRow:
-    return AblationRow(loss=loss, augment=augment)
-
-
-def _table_rows() -> dict[str, AblationRow]:
-    """The rows conf/config.yaml ships (a test keeps the two equal)."""
-    lvw, corr, aug = {"lvw": {"enabled": True}}, {"corr": {"enabled": True}}, {"homomorphic": {"enabled": True}}
-    return {"baseline": _row({"alpha": 0.15}), "alpha": _row({"alpha": 0.1}),
-            "corr": _row({"alpha": 0.1, **corr}), "lvw": _row({"alpha": 0.1, **lvw}),
-            "aug": _row({"alpha": 0.1}, aug), "lvw_aug": _row({"alpha": 0.1, **lvw}, aug),
-            "corr_aug": _row({"alpha": 0.1, **corr}, aug), "corr_lvw": _row({"alpha": 0.1, **lvw, **corr}),
-            "full": _row({"alpha": 0.1, **lvw, **corr}, aug)}
-
-
 @dataclass(frozen=True)
 class RgbdConfig:
     """UW-Net's unpaired terrestrial RGB-D set: a folder with rgb/ and depth/ (an NYU-style export),
@@ -279,7 +265,8 @@ class Params:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    ablations: dict[str, AblationRow] = field(default_factory=_table_rows, metadata={"names": True})
+    # The rows are the experiment, not a default: conf/config.yaml lists them, and nothing here repeats them.
+    ablations: dict[str, AblationRow] = field(default_factory=dict, metadata={"names": True})
     uwnet: UwnetConfig = field(default_factory=UwnetConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
@@ -296,13 +283,18 @@ class Params:
 def merge_override(base, override: dict | None, key: str):
     """base (a config dataclass) with the keys of override replaced, at any depth, validated as a
     whole: errors name ``key.<path>``. Lists are replaced, not merged."""
-    return _build(type(base), _deep_merge(dataclasses.asdict(base), override or {}), key)
+    if override is not None and not isinstance(override, dict):
+        raise ConfigError(f"params.yaml: {key} must be a mapping, got {_shorten(repr(override))}")
+    return _build(type(base), _deep_merge(dataclasses.asdict(base), override or {}, key), key)
 
 
-def _deep_merge(base: dict, override: dict) -> dict:
+def _deep_merge(base: dict, override: dict, key: str = "") -> dict:
     merged = dict(base)
     for k, v in override.items():
-        merged[k] = _deep_merge(merged[k], v) if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+        if isinstance(merged.get(k), dict) and not isinstance(v, dict):
+            # null would silently reset the whole section to its defaults
+            raise ConfigError(f"params.yaml: {key}.{k} must be a mapping, got {_shorten(repr(v))}")
+        merged[k] = _deep_merge(merged[k], v, f"{key}.{k}") if isinstance(v, dict) else v
     return merged
 
 
@@ -451,8 +443,6 @@ def _check_consistency(params: Params) -> None:
     if len(ids) < 2 or ids[0] != 0 or 0 in ids[1:] or len(set(ids)) != len(ids):
         raise ConfigError("params.yaml: train.frame_ids must start with 0 and list distinct non-zero source offsets, "
                           f"got {ids}")
-    if not params.ablations:
-        raise ConfigError("params.yaml: ablations must name at least one training run")
     if not params.train.seeds:
         raise ConfigError("params.yaml: train.seeds must list at least one seed")
     if len(set(params.train.seeds)) != len(params.train.seeds):
@@ -467,6 +457,8 @@ def _check_consistency(params: Params) -> None:
         raise ConfigError("params.yaml: eval.min_depth must be smaller than eval.max_depth")
     if not params.data.synthetic.water:
         raise ConfigError("params.yaml: data.synthetic.water must list at least one water type")
+    if not params.ablations:
+        raise ConfigError("params.yaml: ablations must name at least one training run")
 
 
 def stage_row(given: str | None, stage: str, environ: dict | None = None) -> str:

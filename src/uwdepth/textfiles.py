@@ -65,8 +65,14 @@ class _StrictLoader(yaml.SafeLoader):
         seen = set()
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=True)
-            if key in seen:
-                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            try:
+                duplicate = key in seen  # 1 and true count as one key: a Python mapping would keep only one
+            except TypeError:  # a list or mapping as a key
+                raise yaml.constructor.ConstructorError(None, None, "a key must be a plain value",
+                                                        key_node.start_mark) from None
+            if duplicate:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {str(key)[:40]!r}",
+                                                        key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep)
 
@@ -101,5 +107,7 @@ def load_json(path: str | Path, what: str = "file", limit: int = MAX_TEXT_BYTES,
         return json.loads(text)
     except json.JSONDecodeError as err:
         raise error(f"{path}: {what} is not valid JSON (line {err.lineno}: {err.msg})") from None
+    except ValueError as err:  # e.g. an integer of more digits than Python converts
+        raise error(f"{path}: {what} holds a value that cannot be read ({str(err)[:80]})") from None
     except RecursionError:
         raise error(f"{path}: {what} is nested too deeply") from None

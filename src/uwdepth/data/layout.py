@@ -71,7 +71,9 @@ MAX_FRAME_SIDE = 65536
 
 
 def _frame_size(value, key: str, source: str) -> int:
-    """A width or height: a whole number of pixels (not a bool, not 1.5), at most MAX_FRAME_SIDE."""
+    """A width or height: a whole number of pixels (968 or 968.0; not a bool, not 1.5), at most MAX_FRAME_SIDE."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
     if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= MAX_FRAME_SIDE:
         raise UwdepthError(f"{source}: intrinsics {key} must be a whole number of pixels in [1, {MAX_FRAME_SIDE}], "
                            f"got {str(value)[:40]!r}")
@@ -333,12 +335,27 @@ def load_dataset(raw_dir: str | Path) -> tuple[str, list[Scene]]:
         raise UwdepthError(f"{index}: malformed dataset index")
     scenes = []
     for name, entry in data["scenes"].items():
+        _check_index_entry(index, name, entry)
         twin = entry.get("twin")
         scenes.append(scan_scene(name, raw_dir / entry["path"],
                                  intrinsics_from_dict(entry["intrinsics"], f"{index} ({name})"),
                                  require_depth=bool(entry.get("depth")),
                                  twin_root=raw_dir / twin if twin else None, every=_scan_step(entry)))
     return data.get("source", "unknown"), scenes
+
+
+def _check_index_entry(index: Path, name, entry) -> None:
+    """A scene of the dataset index: relative paths inside the raw folder, intrinsics, a frame step."""
+    def relative(value) -> bool:
+        return isinstance(value, str) and not Path(value).is_absolute() and ".." not in Path(value).parts
+
+    if not isinstance(entry, dict) or not relative(entry.get("path")) or "intrinsics" not in entry:
+        raise UwdepthError(f"{index}: scene {str(name)[:40]!r} needs a relative path inside the folder and intrinsics")
+    if entry.get("twin") is not None and not relative(entry["twin"]):
+        raise UwdepthError(f"{index}: scene {str(name)[:40]!r}: twin must be a relative path inside the folder")
+    every = entry.get("every", 1)
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise UwdepthError(f"{index}: scene {str(name)[:40]!r}: every must be a whole number >= 1")
 
 
 def _scan_step(entry: dict) -> int:

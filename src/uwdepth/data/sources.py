@@ -7,8 +7,10 @@ describes it in ``dataset.yaml``; the download_split stage then splits it.
 from __future__ import annotations
 
 import itertools
+import multiprocessing
 import os
 import re
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import cv2
@@ -37,34 +39,48 @@ def synthetic_scene_specs(cfg: SyntheticConfig) -> list[synthetic.SceneSpec]:
     ]
 
 
-def build_synthetic(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True) -> None:
-    """Render every scene and its in-air twin into raw_dir (FLSea layout plus masks and poses)."""
+def build_synthetic(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True, workers: int = 1) -> None:
+    """Render every scene and its in-air twin into raw_dir (FLSea layout plus masks and poses).
+
+    workers: scenes rendered side by side in separate processes. Each scene follows from its own
+    seed alone, so the frames are byte for byte those of a one-process render."""
     specs = synthetic_scene_specs(cfg)
-    index = {}
-    bar = tqdm(total=sum(s.frames for s in specs), desc="render", unit="frame", mininterval=2, disable=not progress)
-    for spec in specs:
-        rel = Path("canyons") / spec.name / spec.name
-        rel_air = Path("in_air") / spec.name / spec.name
-        root, air = raw_dir / rel, raw_dir / rel_air
-        for folder in (root / layout.IMAGE_DIR, root / layout.DEPTH_DIR, root / layout.MASK_DIR, air / layout.IMAGE_DIR):
-            folder.mkdir(parents=True)
-        intrinsics = _synthetic_intrinsics(spec)
-        pose_lines = []
-        for k, frame in enumerate(synthetic.render_scene(spec)):
-            stem = f"{SYNTHETIC_TIMESTAMP0 + k * FRAME_PERIOD_US:017d}"
-            layout.write_rgb(root / layout.IMAGE_DIR / f"{stem}.tiff", frame.image)
-            layout.write_depth(root / layout.DEPTH_DIR / f"{stem}{layout.DEPTH_SUFFIX}", frame.depth)
-            layout.write_mask(root / layout.MASK_DIR / f"{stem}{layout.MASK_SUFFIX}", frame.background)
-            layout.write_rgb(air / layout.IMAGE_DIR / f"{stem}.tiff", frame.image_air)
-            pose_lines.append(stem + " " + " ".join(f"{v:.6f}" for v in frame.pose[:3].ravel()))
+    bar = tqdm(total=len(specs), desc="render", unit="scene", mininterval=2, disable=not progress)
+    if workers > 1 and len(specs) > 1:
+        context = multiprocessing.get_context("spawn")  # no forked copies of the parent's threads
+        with ProcessPoolExecutor(min(workers, len(specs)), mp_context=context) as pool:
+            futures = [pool.submit(_render_scene_files, spec, raw_dir) for spec in specs]
+            for future in as_completed(futures):
+                future.result()
+                bar.update()
+    else:
+        for spec in specs:
+            _render_scene_files(spec, raw_dir)
             bar.update()
-        (root / "poses.txt").write_text("# stem, then the 3x4 camera-to-world matrix row by row (metres)\n"
-                                        + "\n".join(pose_lines) + "\n")
-        (root / "intrinsics.yaml").write_text(_yaml(intrinsics.to_dict()))
-        index[spec.name] = {"path": str(rel), "twin": str(rel_air), "depth": True, "water": spec.water,
-                            "intrinsics": intrinsics.to_dict()}
     bar.close()
+    index = {spec.name: {"path": str(Path("canyons") / spec.name / spec.name),
+                         "twin": str(Path("in_air") / spec.name / spec.name), "depth": True, "water": spec.water,
+                         "intrinsics": _synthetic_intrinsics(spec).to_dict()} for spec in specs}
     layout.write_dataset_index(raw_dir, "synthetic", index)
+
+
+def _render_scene_files(spec: synthetic.SceneSpec, raw_dir: Path) -> None:
+    """One scene's frames, depth maps, masks, poses and intrinsics, and its in-air twin's frames."""
+    root = raw_dir / "canyons" / spec.name / spec.name
+    air = raw_dir / "in_air" / spec.name / spec.name
+    for folder in (root / layout.IMAGE_DIR, root / layout.DEPTH_DIR, root / layout.MASK_DIR, air / layout.IMAGE_DIR):
+        folder.mkdir(parents=True)
+    pose_lines = []
+    for k, frame in enumerate(synthetic.render_scene(spec)):
+        stem = f"{SYNTHETIC_TIMESTAMP0 + k * FRAME_PERIOD_US:017d}"
+        layout.write_rgb(root / layout.IMAGE_DIR / f"{stem}.tiff", frame.image)
+        layout.write_depth(root / layout.DEPTH_DIR / f"{stem}{layout.DEPTH_SUFFIX}", frame.depth)
+        layout.write_mask(root / layout.MASK_DIR / f"{stem}{layout.MASK_SUFFIX}", frame.background)
+        layout.write_rgb(air / layout.IMAGE_DIR / f"{stem}.tiff", frame.image_air)
+        pose_lines.append(stem + " " + " ".join(f"{v:.6f}" for v in frame.pose[:3].ravel()))
+    (root / "poses.txt").write_text("# stem, then the 3x4 camera-to-world matrix row by row (metres)\n"
+                                    + "\n".join(pose_lines) + "\n")
+    (root / "intrinsics.yaml").write_text(_yaml(_synthetic_intrinsics(spec).to_dict()))
 
 
 def _synthetic_intrinsics(spec: synthetic.SceneSpec) -> Intrinsics:
@@ -237,11 +253,12 @@ def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, pr
 
 def build_raw(source: str, synthetic_cfg: SyntheticConfig, flsea_cfg: FlseaConfig, folder_cfg: FolderConfig,
               raw_dir: Path, download_dir: Path, progress: bool = True, train_size: tuple[int, int] = (96, 64),
-              target_px: float = 3.0) -> dict:
+              target_px: float = 3.0, workers: int = 1) -> dict:
     """Fill the empty folder raw_dir from the chosen source. Returns the motion measured for
-    frame steps chosen automatically ({scene: measurement}; empty otherwise)."""
+    frame steps chosen automatically ({scene: measurement}; empty otherwise). workers: processes
+    rendering the embedded benchmark's scenes side by side."""
     if source == "synthetic":
-        build_synthetic(synthetic_cfg, raw_dir, progress)
+        build_synthetic(synthetic_cfg, raw_dir, progress, workers)
         return {}
     if source == "flsea":
         return build_flsea(flsea_cfg, raw_dir, download_dir, train_size, target_px)

@@ -154,6 +154,28 @@ def _frame_gap_and_lvw(scenes: list, settings: FigureSettings, folder: Path) -> 
     return captions
 
 
+CURVE_TERMS = ("loss", "reprojection", "smoothness")  # the curves reports/curves overlays
+
+
+def curve_tables(rows: tuple[str, ...], seeds: tuple[int, ...], curves_root: Path = Path("reports/train")
+                 ) -> dict[str, pd.DataFrame]:
+    """Every run's DVCLive curve of each term in CURVE_TERMS in one long table (step, run, value),
+    so that `dvc plots show` overlays the rows and seeds in one plot per term. Runs: the shared
+    start's phases and every row's seeds ("full/s0")."""
+    runs = ["pretrain/in_air", "pretrain/underwater", *(f"{row}/s{seed}" for row in rows for seed in seeds)]
+    tables = {}
+    for term in CURVE_TERMS:
+        parts = []
+        for run in runs:
+            tsv = Path(curves_root) / run / "plots" / "metrics" / f"{term}.tsv"
+            if tsv.exists():
+                part = pd.read_csv(tsv, sep="\t")[["step", term]]
+                parts.append(part.assign(run=run)[["step", "run", term]])
+        if parts:
+            tables[term] = pd.concat(parts, ignore_index=True)
+    return tables
+
+
 def _training_curves(settings: FigureSettings, curves_root: Path, folder: Path) -> str | None:
     runs = {"pretrain in air": "pretrain/in_air", "pretrain underwater": "pretrain/underwater",
             **{name: f"{name}/s{settings.seed}" for name in settings.rows}}

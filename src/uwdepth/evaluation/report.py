@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pandas as pd
 
+from uwdepth.atomic import to_json
 from uwdepth.evaluation.metrics import METRIC_KEYS
 
 COLUMNS = list(METRIC_KEYS) + ["bg_error", "bg_ratio"]
 LOWER_IS_BETTER = {"abs_rel", "sq_rel", "rmse", "rmse_log", "bg_error", "bg_ratio"}
 HEADERS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "rmse_log": "RMSElog", "a1": "d<1.25",
            "a2": "d<1.25^2", "a3": "d<1.25^3", "bg_error": "BGerror", "bg_ratio": "bg_ratio"}
-HEADLINE = ("abs_rel", "rmse", "bg_error", "bg_ratio")  # what reports/metrics.json declares per row
+HEADLINE = ("abs_rel", "rmse", "bg_error", "bg_ratio")  # what reports/metrics/rows/<row>.json holds
 
 # The paper's Table I (FLSea): AbsRel, SqRel, RMSE, RMSElog, a1, a2, a3, BGerror.
 PAPER_COLUMNS = list(METRIC_KEYS) + ["bg_error"]
@@ -36,12 +38,21 @@ def _round(x, digits: int = 4):
     return None if x is None or not math.isfinite(x) else round(float(x), digits)
 
 
-def metrics_table(evals: dict[str, dict], claims: list[dict]) -> dict:
-    """reports/metrics.json, what `dvc metrics` and `dvc exp show` compare: each row's headline
-    metrics (mean over seeds) and each claim's measured difference."""
-    rows = {name: {k: _round(result["mean"][k]) for k in HEADLINE} for name, result in evals.items() if "mean" in result}
-    deltas = {f"{c['claim'][1]}_{c['metric']}_{c['rows'][1]}": _round(c["delta_mean"]) for c in claims}
-    return {"rows": rows, "claims": deltas}
+def claim_id(claim: dict) -> str:
+    """A claim's short name: its letter, metric and the row it judges, e.g. ``f_rmse_full``."""
+    return f"{claim['claim'][1]}_{claim['metric']}_{claim['rows'][1]}"
+
+
+def metrics_files(evals: dict[str, dict], claims: list[dict]) -> dict[str, dict]:
+    """The files of reports/metrics/, what `dvc metrics` and `dvc exp show` compare, one line per
+    file: ``rows/<row>.json`` with a row's headline metrics (mean over seeds) and
+    ``claims/<claim>.json`` with a claim's measured difference, its interval and its verdict."""
+    files = {f"rows/{name}.json": {k: _round(result["mean"][k]) for k in HEADLINE}
+             for name, result in evals.items() if "mean" in result}
+    for c in claims:
+        files[f"claims/{claim_id(c)}.json"] = {"delta": _round(c["delta_mean"]), "ci_low": _round(c["ci_low"]),
+                                               "ci_high": _round(c["ci_high"]), "verdict": c["verdict"]}
+    return files
 
 
 # The switch columns of Table I, read from each row's resolved loss and augment sections.
@@ -56,6 +67,13 @@ def row_switches(settings: tuple | None) -> dict:
         return {**{name: "" for name in SWITCHES}, "alpha": float("nan")}
     loss, augment = settings
     return {**{name: "x" if on(loss, augment) else "" for name, on in SWITCHES.items()}, "alpha": loss.alpha}
+
+
+def write_metrics(folder: Path, files: dict[str, dict]) -> None:
+    """Write :func:`metrics_files` into folder (a staging folder of reports/metrics)."""
+    for name, content in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_text(to_json(content))
 
 
 def ablation_frame(evals: dict[str, dict], rows: dict[str, tuple], priors: dict | None) -> pd.DataFrame:

@@ -55,13 +55,16 @@ class TorchPredictor:
 class OnnxPredictor(TorchPredictor):
     """The exported ONNX depth network run by ONNX Runtime (same pre- and post-processing)."""
 
-    def __init__(self, folder: Path, onnx_path: Path) -> None:
+    def __init__(self, folder: Path, onnx_path: Path, device: str = "cpu") -> None:
         import onnxruntime as ort
 
         self.info = ckpt.read_model_info(folder)
         if not Path(onnx_path).exists():
             raise UwdepthError(f"{onnx_path}: no exported model; run `uwdepth export` first")
-        self.session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+        providers = ["CPUExecutionProvider"]
+        if device == "cuda" and "CUDAExecutionProvider" in ort.get_available_providers():
+            providers.insert(0, "CUDAExecutionProvider")
+        self.session = ort.InferenceSession(str(onnx_path), providers=providers)
         self.input_name = self.session.get_inputs()[0].name
         shape = self.session.get_inputs()[0].shape
         self.info = {**self.info, "height": shape[2], "width": shape[3]}
@@ -83,23 +86,30 @@ class PriorPredictor:
         return Prediction(depth=self.fn(rgb.astype(np.float32) / 255.0), disp=None)
 
 
-def model_folder(name_or_path: str, models_dir: Path = Path("data/models")) -> Path:
-    """A model folder, or the first seed of an ablation trained by the pipeline (data/models/<name>/s<seed>)."""
+def model_folder(name_or_path: str, models_dir: Path = Path("data/models"), seed: int | None = None) -> Path:
+    """A model folder, or one seed of a row trained by the pipeline (data/models/<name>/s<seed>;
+    seed None: the lowest trained)."""
     path = Path(name_or_path)
     if (path / ckpt.MODEL_INFO).exists() or (path / "encoder.pth").exists():  # ours, or a published Monodepth2 folder
         return path
-    runs = sorted((models_dir / name_or_path).glob("s*")) if (models_dir / name_or_path).is_dir() else []
+    row = models_dir / name_or_path
+    runs = sorted(row.glob("s*"), key=lambda p: int(p.name[1:]) if p.name[1:].isdigit() else -1) if row.is_dir() else []
     if not runs:
         raise UwdepthError(f"{name_or_path}: neither a model folder nor a trained ablation in {models_dir} "
                            "(run `dvc repro` first)")
-    return runs[0]
+    if seed is None:
+        return runs[0]
+    if not (row / f"s{seed}").is_dir():
+        raise UwdepthError(f"{name_or_path}: no seed {seed} (trained: {', '.join(p.name[1:] for p in runs)})")
+    return row / f"s{seed}"
 
 
-def resolve_model(name_or_path: str, models_dir: Path = Path("data/models")):
-    """--model: a prior name (ulap, mip, udcp), an ablation of the pipeline, or a model folder."""
+def resolve_model(name_or_path: str, models_dir: Path = Path("data/models"), seed: int | None = None,
+                  device: str = "cpu"):
+    """--model: a prior name (ulap, mip, udcp), a row of the pipeline (one seed), or a model folder."""
     if name_or_path in priors.PRIORS:
         return PriorPredictor(name_or_path)
-    return TorchPredictor(model_folder(name_or_path, models_dir))
+    return TorchPredictor(model_folder(name_or_path, models_dir, seed), device)
 
 
 # ---------------------------------------------------------------- scale
@@ -115,7 +125,11 @@ def read_range_csv(path: Path) -> dict[str, tuple[float, int | None, int | None,
     """Per-frame reference ranges: columns frame, range_m and optional u, v, radius (pixels).
 
     Returns frame -> (range_m, u, v, radius); u, v None means the image centre."""
-    rows = list(csv.DictReader(io.StringIO(read_text(path, "range file"), newline="")))
+    text = read_text(path, "range file").removeprefix("\ufeff")  # a spreadsheet's byte-order mark
+    try:
+        rows = list(csv.DictReader(io.StringIO(text, newline="")))
+    except csv.Error as err:
+        raise UwdepthError(f"{path}: not a readable CSV ({err})") from None
     if not rows or not {"frame", "range_m"} <= set(rows[0]):
         raise UwdepthError(f"{path}: expected a CSV with columns frame, range_m (and optional u, v, radius)")
     out = {}
@@ -131,7 +145,12 @@ def read_range_csv(path: Path) -> dict[str, tuple[float, int | None, int | None,
             raise UwdepthError(f"{path}: line {k}: range_m must be positive, got {row['range_m']}")
         if radius <= 0:
             raise UwdepthError(f"{path}: line {k}: radius must be a positive number of pixels, got {row['radius']}")
-        out[Path(row["frame"]).stem] = (rng, u, v, radius)
+        if not row.get("frame"):
+            raise UwdepthError(f"{path}: line {k}: no frame name")
+        frame = Path(row["frame"]).stem
+        if frame in out:
+            raise UwdepthError(f"{path}: line {k}: frame {frame} is logged twice")
+        out[frame] = (rng, u, v, radius)
     return out
 
 
@@ -144,6 +163,72 @@ def range_for_frame(ranges: dict, name: str):
         numbered = {int(k): v for k, v in ranges.items() if k.isdigit()}
         return numbered.get(int(name))
     return None
+
+
+@dataclass
+class Scaled:
+    """A frame whose metric scale is known: its payload (what the caller passed along), the scale
+    and how it was found ("measured", "interpolated" or "nearest") with a line saying from what."""
+
+    name: str
+    payload: object
+    scale: float
+    how: str
+    source: str
+
+
+class RangeScales:
+    """Metric scale from a sparse range log (an altimeter or DVL beside the video, say every 5th
+    frame): logged frames are measured (:func:`scale_from_range`), frames between two logged ones
+    get a scale interpolated linearly in frame position, and frames before the first or after the
+    last take the nearest. At most ``max_gap`` frames are bridged: a frame farther than that from
+    every logged frame (between two logs, or before the first or after the last) is one clear error.
+    Positions count the frames predict keeps (after --every).
+
+    Frames go in with :meth:`push` in order and come out, scaled, from push and :meth:`finish`;
+    at most max_gap frames wait at a time."""
+
+    def __init__(self, ranges: dict, max_gap: int, log_name: str) -> None:
+        self.ranges, self.max_gap, self.log_name = ranges, max_gap, log_name
+        self.numbered = {int(k): v for k, v in ranges.items() if k.isdigit()}  # video frames 00000005 match 5
+        self.pending: list[tuple[int, str, object]] = []
+        self.last: tuple[int, str, float] | None = None  # position, name and scale of the last logged frame
+
+    def push(self, position: int, name: str, depth: np.ndarray, payload) -> list[Scaled]:
+        row = self.ranges.get(name) or (self.numbered.get(int(name)) if name.isdigit() else None)
+        if row is None:
+            if self.last is not None and position - self.last[0] > self.max_gap:
+                raise UwdepthError(f"{self.log_name}: frame {name} is {position - self.last[0]} frames after the "
+                                   f"last logged range ({self.last[1]}), more than --max-gap {self.max_gap}")
+            if self.last is None and len(self.pending) >= self.max_gap:
+                raise UwdepthError(f"{self.log_name}: no logged range within the first {self.max_gap} frames "
+                                   f"(--max-gap); the first frame is {self.pending[0][1]}")
+            self.pending.append((position, name, payload))
+            return []
+        rng, u, v, radius = row
+        scale = scale_from_range(depth, rng, u, v, radius)
+        where = "centre pixel" if u is None and v is None else f"pixel ({u}, {v})"
+        done = [self._fill(p, n, item, position, name, scale) for p, n, item in self.pending]
+        self.pending = []
+        self.last = (position, name, scale)
+        return done + [Scaled(name, payload, scale, "measured", f"range {rng} m at the {where}")]
+
+    def _fill(self, position: int, name: str, payload, next_position: int, next_name: str, next_scale: float) -> Scaled:
+        if self.last is None:  # before the first logged frame
+            return Scaled(name, payload, next_scale, "nearest", f"the range of frame {next_name}")
+        last_position, last_name, last_scale = self.last
+        t = (position - last_position) / (next_position - last_position)
+        return Scaled(name, payload, last_scale + t * (next_scale - last_scale), "interpolated",
+                      f"between the ranges of frames {last_name} and {next_name}")
+
+    def finish(self) -> list[Scaled]:
+        """The frames after the last logged one, at its scale."""
+        if self.last is None:
+            raise UwdepthError(f"{self.log_name}: no frame of the input has a logged range")
+        _, last_name, last_scale = self.last
+        done = [Scaled(n, item, last_scale, "nearest", f"the range of frame {last_name}") for _, n, item in self.pending]
+        self.pending = []
+        return done
 
 
 def scale_from_range(depth: np.ndarray, range_m: float, u: int | None, v: int | None, radius: int = 2) -> float:

@@ -26,8 +26,9 @@ def sweep_points(exp_show: list, param: str, ablation: str) -> list[dict]:
             data = node.get("data")
             if isinstance(data, dict) and "params" in data:
                 params = (data.get("params") or {}).get("params.yaml", {}).get("data", {})
-                metrics = (data.get("metrics") or {}).get("reports/metrics.json", {}).get("data", {})
-                value, row = _lookup(params, param), (metrics.get("rows") or {}).get(ablation)
+                metrics = data.get("metrics") or {}
+                value = _lookup(params, param)
+                row = (metrics.get(f"reports/metrics/rows/{ablation}.json") or {}).get("data")
                 if value is not None and row:
                     points.append({"name": node.get("name") or node.get("rev", "")[:7], "value": value, **row})
             for child in node.values():
