@@ -106,6 +106,7 @@ def make_project(root: Path, overrides: dict | None = None, profiles: bool = Fal
     run_cmd(["git", "config", "user.name", "ci"], work)
     run_cmd(["dvc", "init", "-q"], work)
     run_cmd(["dvc", "config", "core.analytics", "false"], work)
+    shutil.copytree(REPO / ".dvc" / "plots", work / ".dvc" / "plots")  # the overlay template dvc.yaml's plots name
     if profiles:
         run_cmd(["dvc", "config", "hydra.enabled", "true"], work)
     run_cmd(["git", "add", "-A"], work)
