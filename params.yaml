@@ -47,10 +47,10 @@ model:
   min_depth: 0.1
   max_depth: 100.0
 train:
-  steps: 160
+  steps: 320
   batch_size: 8
   lr: 0.0002
-  lr_step: 120
+  lr_step: 240
   lr_gamma: 0.1
   frame_ids:
   - 0
@@ -70,8 +70,8 @@ pretrain:
   enabled: true
   steps: 800
   lr_step: 600
-  underwater_steps: 800
-  underwater_lr_step: 600
+  underwater_steps: 0
+  underwater_lr_step: 1
 loss:
   alpha: 0.1
   smoothness: 0.001
@@ -81,6 +81,7 @@ loss:
     kernel: 25
     normalize: image
     weight_identity: true
+    mean_one: false
   corr:
     enabled: false
     weight: 1.0e-05
@@ -93,7 +94,7 @@ augment:
     variant: paper
     cutoff_range:
     - 0.0
-    - 250.0
+    - 0.78125
     order: 2
     p: 1.0
     apply_to: input
@@ -154,6 +155,12 @@ ablations:
     augment:
       homomorphic:
         enabled: true
+  lvw_control:
+    loss:
+      alpha: 0.1
+      lvw:
+        enabled: true
+        mean_one: true
 uwnet:
   enabled: false
   steps: 600

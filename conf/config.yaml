@@ -96,6 +96,7 @@ loss:
     kernel: 25
     normalize: image         # image | batch (the authors' code)
     weight_identity: true
+    mean_one: false          # true: each image's weights rescaled to mean 1 (the lvw_control row)
   corr:
     enabled: false
     weight: 0.00001
@@ -107,9 +108,9 @@ augment:
   homomorphic:
     enabled: false
     variant: paper           # paper | authors
-    cutoff_range:
-      - 0.0
-      - 250.0
+    cutoff_range:            # F0 as a fraction of each axis's Nyquist frequency, the same share of the
+      - 0.0                  # spectrum at any size: the paper's U(0, 250) bins at 640 wide is U(0, 250/320)
+      - 0.78125
     order: 2
     p: 1.0
     apply_to: input          # input | input_and_target (the authors' code)
@@ -125,6 +126,9 @@ ablations:                   # the trained rows of the paper's Table I: each ove
   corr_aug: {loss: {alpha: 0.1, corr: {enabled: true}},                 augment: {homomorphic: {enabled: true}}}
   corr_lvw: {loss: {alpha: 0.1, lvw: {enabled: true}, corr: {enabled: true}}}
   full:     {loss: {alpha: 0.1, lvw: {enabled: true}, corr: {enabled: true}}, augment: {homomorphic: {enabled: true}}}
+  # A control, not a paper row: LVW's pattern with its weights at mean 1 per image, so that the
+  # reprojection term keeps its size against smoothness (README: what LVW does at 96 px).
+  lvw_control: {loss: {alpha: 0.1, lvw: {enabled: true, mean_one: true}}}
 
 uwnet:                       # the UW-Net row of Table I (Gupta and Mitra, ICIP 2019): unpaired domain transfer
   enabled: false             # `dvc exp run -S uwnet.enabled=true` trains it

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from uwdepth.atomic import stage_outputs
-from uwdepth.config import load_params, resolution_scale
+from uwdepth.config import load_params
 from uwdepth.data import cache, layout
 from uwdepth.errors import run_cli
 
@@ -20,14 +20,13 @@ def main(argv=None):
     layout.set_max_pixels(params.data.max_pixels)
     _, scenes = layout.load_dataset("data/raw")
     splits = {name: layout.read_split("data/splits", name) for name in layout.SPLITS}
-    scale = resolution_scale(params.preprocess.reference_width, params.preprocess.width)
     with stage_outputs() as out:
         manifest = cache.build_cache(scenes, splits, out.dir(CACHE), params.preprocess.width, params.preprocess.height,
-                                     params.augment.homomorphic, seed=params.data.synthetic.seed, cutoff_scale=scale)
+                                     params.augment.homomorphic, seed=params.data.synthetic.seed)
         counts = {k: len(v["ids"]) for k, v in manifest["splits"].items()}
         out.write_json(SUMMARY, {"size": [params.preprocess.width, params.preprocess.height], "frames": counts,
                                  "homomorphic_variants": params.augment.homomorphic.variants,
-                                 "cutoff_scale": scale, "files": manifest["files"]})
+                                 "files": manifest["files"]})
     print(f"preprocess: cached {counts} at {params.preprocess.width}x{params.preprocess.height}")
 
 

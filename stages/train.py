@@ -32,7 +32,7 @@ def main(argv=None):
             for seed in params.train.seeds]
     hom = augment.homomorphic
     effective = {"width": cache.width, "reference_width": params.preprocess.reference_width,
-                 "cutoff_range": cutoff_span(hom.variant, tuple(hom.cutoff_range), scale),
+                 "cutoff_range_nyquist": cutoff_span(hom.variant, tuple(hom.cutoff_range)),
                  "lvw_kernel": runs[0].loss.lvw.kernel}
     summary = train_ablation(name, runs, cache, Path("data/models") / name, Path("data/checkpoints") / name,
                              Path("reports/train") / name, Path("reports/train") / f"{name}.json",
@@ -40,7 +40,7 @@ def main(argv=None):
                              workers=workers, threads=threads)
     fps = [r["frames_per_s"] for r in summary["runs"].values()]
     print(f"train@{name}: {len(runs)} run(s), {fps} frames/s; LVW window {effective['lvw_kernel']}, "
-          f"cutoffs {effective['cutoff_range']} at {cache.width} px wide")
+          f"cutoffs {effective['cutoff_range_nyquist']} of Nyquist at {cache.width} px wide")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ def test_zero_cutoff_is_identity():
 
 
 def test_butterworth_gain_hand_computed():
-    H = butterworth_highpass(16, 16, cutoff=4.0, order=2)
+    H = butterworth_highpass(16, 16, cutoff=0.5, order=2)  # bin 4 of the 8 up to Nyquist
     assert H.shape == (16, 9)
     assert H[0, 0] == 1.0  # the mean log-luminance (exposure) is kept
     assert np.isclose(H[0, 4], 0.5)  # at F = F0 the gain is one half
@@ -30,7 +30,7 @@ def test_filter_removes_a_low_frequency_illumination_component():
     light = np.exp(0.5 * np.cos(2 * np.pi * 1 * yy / h))  # one cycle of illumination over the frame
     grey = np.clip(texture * light / light.max(), 0, 1)
     rgb = np.repeat((grey * 255).astype(np.uint8)[..., None], 3, axis=2)
-    out = homomorphic_filter(rgb, cutoff=6.0)
+    out = homomorphic_filter(rgb, cutoff=6 / 32)  # 6 of the 32 bins up to Nyquist
     y_in = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV)[..., 0].astype(float)
     y_out = cv2.cvtColor(out, cv2.COLOR_RGB2YUV)[..., 0].astype(float)
 
@@ -43,7 +43,7 @@ def test_filter_removes_a_low_frequency_illumination_component():
 
 def test_authors_variant_differs_and_stays_uint8():
     rgb = _frame(1)
-    a, p = homomorphic_filter(rgb, 20, variant="authors"), homomorphic_filter(rgb, 20, variant="paper")
+    a, p = homomorphic_filter(rgb, 0.3, variant="authors"), homomorphic_filter(rgb, 0.3, variant="paper")
     assert a.dtype == np.uint8 and a.shape == rgb.shape and not np.array_equal(a, p)
 
 

@@ -14,7 +14,7 @@ def test_shipped_params_are_valid():
     params = load_params(REPO / "params.yaml")
     assert isinstance(params, Params)
     assert set(params.ablations) == {"baseline", "alpha", "corr", "lvw", "aug", "lvw_aug", "corr_aug",
-                                     "corr_lvw", "full"}
+                                     "corr_lvw", "full", "lvw_control"}
     assert params.ablation("baseline")[0].alpha == 0.15 and params.ablation("full")[0].alpha == 0.1
 
 
@@ -37,11 +37,11 @@ def test_ablation_overrides_only_its_keys():
 def test_a_row_overrides_any_loss_and_augment_key():
     params = parse_params({"ablations": {
         "heavy": {"loss": {"corr": {"enabled": True, "weight": 0.5}, "lvw": {"enabled": True, "kernel": 7}},
-                  "augment": {"flip": False, "homomorphic": {"enabled": True, "cutoff_range": [10.0, 20.0]}}},
+                  "augment": {"flip": False, "homomorphic": {"enabled": True, "cutoff_range": [0.1, 0.2]}}},
         "plain": {}}})
     loss, augment = params.ablation("heavy")
     assert (loss.corr.weight, loss.lvw.kernel, loss.lvw.normalize) == (0.5, 7, params.loss.lvw.normalize)
-    assert not augment.flip and augment.homomorphic.cutoff_range == [10.0, 20.0] and augment.color_jitter
+    assert not augment.flip and augment.homomorphic.cutoff_range == [0.1, 0.2] and augment.color_jitter
     assert params.ablation("plain") == (params.loss, params.augment)
 
 
@@ -50,7 +50,7 @@ def test_a_row_overrides_any_loss_and_augment_key():
     ({"loss": {"corr": {"weight": -1.0}}}, r"ablations.r.loss.corr.weight = -1.0 is out of range"),
     ({"loss": {"lvw": True}}, "ablations.r.loss.lvw must be a mapping"),
     ({"loss": {"alfa": 0.1}}, "unknown key 'alfa' in ablations.r.loss"),
-    ({"augment": {"homomorphic": {"cutoff_range": [9.0, 1.0]}}}, "ablations.r.augment.homomorphic.cutoff_range"),
+    ({"augment": {"homomorphic": {"cutoff_range": [0.9, 0.1]}}}, "ablations.r.augment.homomorphic.cutoff_range"),
     ({"alpha": 0.1, "lvw": True}, r"unknown key 'alpha' in ablations.r \(allowed: loss, augment\)"),
     ({"loss": [1]}, "ablations.r.loss must be a mapping"),
     ("lvw", "ablations.r must be a mapping"),
@@ -134,14 +134,18 @@ def test_lvw_window_at_the_training_width(kernel, width, expected):
     assert lvw_kernel_at(kernel, resolution_scale(640, width)) == expected
 
 
-def test_cutoffs_at_the_training_width():
+def test_cutoffs_are_fractions_of_nyquist_at_any_size():
     import numpy as np
 
-    from uwdepth.data.augment import cutoff_span, draw_cutoffs
+    from uwdepth.data.augment import PAPER_CUTOFF_RANGE, butterworth_highpass, cutoff_span, draw_cutoffs
 
-    assert cutoff_span("paper", (0.0, 250.0), 96 / 640) == [0.0, 37.5]
-    assert cutoff_span("authors", (0.0, 250.0), 96 / 640) == [0.75, 14.25]
-    drawn = draw_cutoffs(np.random.default_rng(0), 1000, "paper", (0.0, 250.0), 96 / 640)
-    assert drawn.min() >= 0 and drawn.max() <= 37.5 and drawn.max() > 35
-    authors = draw_cutoffs(np.random.default_rng(0), 200, "authors", (0.0, 250.0), 0.5)
-    assert set(np.unique(authors)) <= {x / 2 for x in range(5, 100, 5)}
+    assert PAPER_CUTOFF_RANGE == (0.0, 0.78125) and cutoff_span("paper", PAPER_CUTOFF_RANGE) == [0.0, 0.7812]
+    assert cutoff_span("authors", PAPER_CUTOFF_RANGE) == [round(5 / 320, 4), round(95 / 320, 4)]
+    drawn = draw_cutoffs(np.random.default_rng(0), 1000, "paper", PAPER_CUTOFF_RANGE)
+    assert drawn.min() >= 0 and drawn.max() <= 0.78125 and drawn.max() > 0.75
+    authors = draw_cutoffs(np.random.default_rng(0), 200, "authors", PAPER_CUTOFF_RANGE)
+    assert set(np.unique(authors)) <= {x / 320 for x in range(5, 100, 5)}
+    # Half the Nyquist frequency has gain one half along either axis, at any frame size.
+    for h, w in ((64, 96), (480, 640), (32, 32)):
+        gain = butterworth_highpass(h, w, 0.5)
+        assert np.isclose(gain[0, w // 4], 0.5) and np.isclose(gain[h // 4, 0], 0.5)

@@ -126,7 +126,7 @@ def test_paper_profile_runs_at_its_full_size(tmp_path):
                                "augment": {"homomorphic": {"enabled": True}}}}})
     run_cmd(["dvc", "repro"], work, env_extra=ENV, timeout=3000)
     summary = json.loads((work / "reports" / "train" / "full.json").read_text())
-    assert summary["effective"] == {"width": 640, "reference_width": 640, "cutoff_range": [0.0, 250.0],
+    assert summary["effective"] == {"width": 640, "reference_width": 640, "cutoff_range_nyquist": [0.0, 0.7812],
                                     "lvw_kernel": 25}
     info = json.loads((work / "data" / "models" / "full" / "s0" / "model.json").read_text())
     assert (info["encoder"], info["decoder"], info["width"], info["height"]) == ("hrnet18", "diffnet", 640, 480)

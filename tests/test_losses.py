@@ -106,3 +106,38 @@ def test_automask_picks_identity_when_warp_is_worse():
                                      config=LossConfig(automask=True, corr=CorrConfig(enabled=True, weight=0.5)))
     assert float(with_corr["loss"]) == pytest.approx(float(with_corr["reprojection"] + with_corr["smoothness"]
                                                            + 0.5 * with_corr["corr"]), rel=1e-6)
+
+
+@pytest.mark.parametrize("lvw, automask, mean_one", [(True, True, False), (False, False, False), (True, False, True)])
+def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw, automask, mean_one):
+    """The fast path (one photometric call, pooled target moments, depthwise box filters, one
+    grid_sample) against the benchmark's plain loop over scales and sources, fp32."""
+    from uwdepth.config import CorrConfig, LvwConfig, ModelConfig
+    from uwdepth.method.train import training_losses
+    from uwdepth.models.build import build_networks
+    from uwdepth.tools.bench.measure import _synthetic_batch
+    from uwdepth.tools.bench.reference import reference_losses
+
+    model = ModelConfig()
+    config = LossConfig(automask=automask, lvw=LvwConfig(enabled=lvw, kernel=5, mean_one=mean_one), corr=CorrConfig(enabled=True))
+    torch.manual_seed(0)
+    nets = build_networks(model)
+    batch = _synthetic_batch(2, 32, 64)
+    noise = torch.randn(2, 2, 1, 32, 64, generator=torch.Generator().manual_seed(1)) * 1e-5
+    params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+
+    def loss_and_grads(fn):
+        loss = fn()
+        grads = torch.autograd.grad(loss, params, allow_unused=True)
+        return float(loss.detach()), grads
+
+    fast, fast_grads = loss_and_grads(lambda: training_losses(nets.depth, nets.pose, batch, config, model, (0, -1, 1),
+                                                              torch.Generator().manual_seed(1))["loss"])
+    plain, plain_grads = loss_and_grads(lambda: reference_losses(nets.depth, nets.pose, batch, config, model,
+                                                                 (0, -1, 1), noise))
+    assert fast == pytest.approx(plain, rel=1e-5)
+    pairs = [(a, b) for a, b in zip(fast_grads, plain_grads) if b is not None]
+    fast_all, plain_all = torch.cat([a.flatten() for a, _ in pairs]), torch.cat([b.flatten() for _, b in pairs])
+    assert float((fast_all - plain_all).norm()) <= 1e-5 * float(plain_all.norm())  # the whole gradient
+    for a, b in pairs:  # and each tensor, within fp32 summation-order noise
+        assert float((a - b).norm()) <= 1e-4 * float(b.norm()) + 1e-12

@@ -1,6 +1,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -129,15 +130,15 @@ def test_two_process_gloo_training_keeps_ranks_in_sync(tiny_cache, tmp_path):
 
 def test_colour_jitter_and_paper_homomorphic_touch_inputs_only(tiny_cache):
     cache = Cache(tiny_cache / "cache")
-    hom = HomomorphicConfig(enabled=True, p=1.0, cutoff_range=[5.0, 5.0])
+    hom = HomomorphicConfig(enabled=True, p=1.0, cutoff_range=[0.2, 0.2])
     batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(2)}, (0, -1, 1),
                       AugmentConfig(flip=False, color_jitter=False, homomorphic=hom))
     b = batcher.batch(3, 2, seed=0)
     assert not torch.equal(b["inputs"], b["targets"])
-    # one cutoff per sample for all its frames: each input frame is its own target filtered at F0 = 5
+    # one cutoff per sample for all its frames: each input frame is its own target filtered at F0 = 0.2
     from uwdepth.data.augment import homomorphic_filter
     target = (b["targets"][0, 1].permute(1, 2, 0).numpy() * 255).round().astype("uint8")
-    expected = homomorphic_filter(target, 5.0)
+    expected = homomorphic_filter(target, 0.2)
     assert (abs(b["inputs"][0, 1].permute(1, 2, 0).numpy() * 255 - expected) <= 0.5).all()
     jitter = Batcher(cache.split("train"), {i: cache.K(i) for i in range(2)}, (0, -1, 1),
                      AugmentConfig(flip=False, color_jitter=True))
@@ -185,3 +186,24 @@ def test_curves_are_cut_back_to_the_checkpoint_with_dvclives_line_ending(tmp_pat
     truncate_curves(tmp_path, 60)
     assert (metrics / "loss.tsv").read_bytes() == b"timestamp\tstep\tloss\n1\t20\t0.20\n1\t40\t0.40\n1\t60\t0.60\n"
     assert [p.name for p in images.iterdir()] == ["depth_step000040.png"]
+
+
+def test_a_seed_draws_the_same_batches_flips_and_jitter_in_every_row(tiny_cache, monkeypatch):
+    """Turning the homomorphic filter on changes the network input only: batch order, flips and the
+    colour jitter's draws stay those of the row it is compared with."""
+    from uwdepth.data import augment as aug
+
+    cache = Cache(tiny_cache / "cache")
+    Ks = {i: cache.K(i) for i in range(2)}
+    seeds_seen = []
+    jitter = aug.color_jitter
+    monkeypatch.setattr(aug, "color_jitter", lambda x, g: (seeds_seen.append(g.initial_seed()), jitter(x, g))[1])
+    plain = Batcher(cache.split("train"), Ks, (0, -1, 1), AugmentConfig())
+    filtered = Batcher(cache.split("train"), Ks, (0, -1, 1),
+                       AugmentConfig(homomorphic=HomomorphicConfig(enabled=True, cutoff_range=[0.1, 0.5])))
+    for step in range(6):
+        a, b = plain.batch(step, 4, seed=3), filtered.batch(step, 4, seed=3)
+        assert np.array_equal(plain.indices(step, 4, 3), filtered.indices(step, 4, 3))
+        assert torch.equal(a["targets"], b["targets"]) and torch.equal(a["K"], b["K"])  # same frames, same flips
+        assert not torch.equal(a["inputs"], b["inputs"])
+    assert seeds_seen[0::2] == seeds_seen[1::2]  # the same jitter draws

@@ -129,10 +129,10 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = _bounded(160, 1, 10_000_000)
+    steps: int = _bounded(320, 1, 10_000_000)
     batch_size: int = _bounded(8, 1, 4096)
     lr: float = _bounded(2e-4, 1e-8, 1.0)
-    lr_step: int = _bounded(120, 1, 10_000_000)
+    lr_step: int = _bounded(240, 1, 10_000_000)
     lr_gamma: float = _bounded(0.1, 0.0, 1.0)
     frame_ids: list[int] = _listed(0, -1, 1)
     seeds: list[int] = _listed(0, 1, 2, min=0, max=2**32 - 1)  # what torch.manual_seed and numpy take
@@ -153,8 +153,8 @@ class PretrainConfig:
     enabled: bool = True
     steps: int = _bounded(800, 1, 10_000_000)
     lr_step: int = _bounded(600, 1, 10_000_000)
-    underwater_steps: int = _bounded(800, 0, 10_000_000)
-    underwater_lr_step: int = _bounded(600, 1, 10_000_000)
+    underwater_steps: int = _bounded(0, 0, 10_000_000)
+    underwater_lr_step: int = _bounded(1, 1, 10_000_000)
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,7 @@ class LvwConfig:
     kernel: int = _bounded(25, 3, 255, odd=True)
     normalize: Literal["image", "batch"] = "image"
     weight_identity: bool = True
+    mean_one: bool = False  # a control: each image's weights rescaled to mean 1 (the pattern, not the shrinkage)
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,7 @@ def loss_at_resolution(loss: LossConfig, scale: float) -> LossConfig:
 class HomomorphicConfig:
     enabled: bool = False
     variant: Literal["paper", "authors"] = "paper"
-    cutoff_range: list[float] = _listed(0.0, 250.0)
+    cutoff_range: list[float] = _listed(0.0, 0.78125)  # fractions of Nyquist: the paper's 250 of 320 bins
     order: int = _bounded(2, 1, 16)
     p: float = _bounded(1.0, 0.0, 1.0)
     apply_to: Literal["input", "input_and_target"] = "input"
@@ -430,8 +431,9 @@ def _build(cls, data, prefix: str):
 def _check_cutoffs(augment: AugmentConfig, key: str) -> None:
     cutoffs = augment.homomorphic.cutoff_range
     low, high = cutoffs if len(cutoffs) == 2 else (1, 0)
-    if not 0 <= low <= high:
-        raise ConfigError(f"params.yaml: {key}.homomorphic.cutoff_range must be [low, high] with 0 <= low <= high")
+    if not 0 <= low <= high <= 1.5:
+        raise ConfigError(f"params.yaml: {key}.homomorphic.cutoff_range must be [low, high] with 0 <= low <= high "
+                          "<= 1.5 (fractions of the Nyquist frequency; the paper's F0 up to 250 at 640 wide is 0.78125)")
 
 
 def _check_consistency(params: Params) -> None:

@@ -17,11 +17,18 @@ import torch
 LOG_EPS = 1.0 / 255.0  # keeps log() finite on black pixels
 
 
+# The paper's F0 ~ U(0, 250) is in frequency bins of its 640x480 input: 250 of the 320 bins up to the
+# Nyquist frequency of its width. Here a cutoff is that share, a fraction of the Nyquist frequency.
+PAPER_CUTOFF_RANGE = (0.0, 250 / 320)
+
+
 @functools.lru_cache(maxsize=16)
 def _frequency_distance(height: int, width: int) -> np.ndarray:
-    """Distance of each rfft2 bin to the centre of the shifted spectrum. Returns [H, W//2+1]."""
-    fy = np.fft.fftfreq(height) * height
-    fx = np.fft.rfftfreq(width) * width
+    """Distance of each rfft2 bin to the zero frequency, each axis as a fraction of its own Nyquist
+    frequency (1 at the axis's highest frequency): the same number means the same share of the
+    spectrum at any frame size, along the width and the height alike. Returns [H, W//2+1]."""
+    fy = np.fft.fftfreq(height) * 2
+    fx = np.fft.rfftfreq(width) * 2
     dist = np.sqrt(fy[:, None] ** 2 + fx[None, :] ** 2)
     dist.setflags(write=False)
     return dist
@@ -30,8 +37,8 @@ def _frequency_distance(height: int, width: int) -> np.ndarray:
 def butterworth_highpass(height: int, width: int, cutoff, order: int = 2) -> np.ndarray:
     """H = 1 / (1 + (F0 / F)^(2n)) on the half spectrum of ``np.fft.rfft2``.
 
-    F is the distance (in frequency-index units) to the centre of the shifted
-    spectrum. The DC term is kept at 1: the paper's formula is undefined there, and
+    F is the distance to the zero frequency and F0 the cutoff, both as fractions of each axis's
+    Nyquist frequency (see :func:`_frequency_distance`). The DC term is kept at 1: the paper's formula is undefined there, and
     keeping it preserves the frame's mean log-luminance (its exposure).
     cutoff: a number, or [N] for N filters at once. Returns [H, W//2+1] or [N, H, W//2+1].
     """
@@ -46,8 +53,9 @@ def butterworth_highpass(height: int, width: int, cutoff, order: int = 2) -> np.
 def homomorphic_filter(rgb_uint8: np.ndarray, cutoff: float, order: int = 2, variant: str = "paper") -> np.ndarray:
     """Homomorphic filtering of luminance: suppress slowly varying illumination.
 
-    rgb_uint8: [H,W,3] uint8 RGB. cutoff: F0 in cycles per frame, the frequency index of
-    the spectrum, which does not change when a frame is resized (0 returns the input unchanged). variant "paper": YUV, log, Butterworth high-pass,
+    rgb_uint8: [H,W,3] uint8 RGB. cutoff: F0 as a fraction of each axis's Nyquist frequency, so the
+    filter removes the same share of the spectrum at any frame size (the paper's 250 at 640 wide is
+    250/320 = 0.78; 0 returns the input unchanged). variant "paper": YUV, log, Butterworth high-pass,
     exp; variant "authors": YCrCb, log1p, emphasis filter 0.5 + 1.5 * high-pass, expm1
     (the authors' public code). Returns [H,W,3] uint8.
     """
@@ -83,24 +91,21 @@ def homomorphic_filter_batch(frames: np.ndarray, cutoffs: np.ndarray, order: int
     return result
 
 
-AUTHORS_CUTOFFS = np.arange(5, 100, 5)  # the authors' D0 choices, at their 640-wide input
+AUTHORS_CUTOFFS = np.arange(5, 100, 5) / 320  # the authors' D0 choices, bins of their 640-wide input
 
 
-def draw_cutoffs(rng: np.random.Generator, count: int, variant: str, cutoff_range: tuple[float, float],
-                 scale: float = 1.0) -> np.ndarray:
-    """Cutoffs F0 in cycles per frame: U(low, high) for the paper, {5, 10, ..., 95} for the
-    authors' code, both given at the reference width and multiplied by ``scale`` (training
-    width / reference width) so that they cut the same share of a smaller frame's spectrum.
-    Returns [count] float64."""
+def draw_cutoffs(rng: np.random.Generator, count: int, variant: str, cutoff_range: tuple[float, float]) -> np.ndarray:
+    """Cutoffs F0 as fractions of the Nyquist frequency: U(low, high) for the paper, the authors'
+    {5, 10, ..., 95} of 320 bins for their code. Returns [count] float64."""
     if variant == "authors":
-        return rng.choice(AUTHORS_CUTOFFS, size=count).astype(np.float64) * scale
-    return rng.uniform(cutoff_range[0], cutoff_range[1], size=count) * scale
+        return rng.choice(AUTHORS_CUTOFFS, size=count).astype(np.float64)
+    return rng.uniform(cutoff_range[0], cutoff_range[1], size=count)
 
 
-def cutoff_span(variant: str, cutoff_range: tuple[float, float], scale: float = 1.0) -> list[float]:
-    """[lowest, highest] cutoff :func:`draw_cutoffs` can give, at the training resolution."""
+def cutoff_span(variant: str, cutoff_range: tuple[float, float]) -> list[float]:
+    """[lowest, highest] cutoff :func:`draw_cutoffs` can give, fractions of the Nyquist frequency."""
     low, high = (AUTHORS_CUTOFFS[0], AUTHORS_CUTOFFS[-1]) if variant == "authors" else cutoff_range
-    return [round(float(low) * scale, 4), round(float(high) * scale, 4)]
+    return [round(float(low), 4), round(float(high), 4)]
 
 
 # ---------------------------------------------------------------- batch augmentation

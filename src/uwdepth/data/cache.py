@@ -38,10 +38,9 @@ def _resize(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def build_cache(scenes: list[layout.Scene], splits: dict[str, list[str]], out_dir: Path, width: int, height: int,
-                homomorphic: HomomorphicConfig, seed: int = 0, progress: bool = True, cutoff_scale: float = 1.0) -> dict:
+                homomorphic: HomomorphicConfig, seed: int = 0, progress: bool = True) -> dict:
     """Decode, validate and resize every split frame into out_dir (an empty folder).
 
-    cutoff_scale: the homomorphic copies' cutoffs are drawn at the reference width and scaled by it.
     Returns the manifest. Frames whose depth map does not match their image are refused.
     """
     frames = {f.id: (scene, f) for scene in scenes for f in scene.frames}
@@ -86,7 +85,7 @@ def build_cache(scenes: list[layout.Scene], splits: dict[str, list[str]], out_di
             del twin
         manifest["splits"][split] = {"ids": ids, "twin": with_twin}
         if split == "train" and homomorphic.variants:
-            _write_homomorphic(folder, homomorphic, rng, manifest, progress, cutoff_scale)
+            _write_homomorphic(folder, homomorphic, rng, manifest, progress)
     for path in sorted(out_dir.rglob("*.npy")):
         array = np.load(path, mmap_mode="r")
         manifest["files"][str(path.relative_to(out_dir))] = {
@@ -96,11 +95,10 @@ def build_cache(scenes: list[layout.Scene], splits: dict[str, list[str]], out_di
 
 
 def _write_homomorphic(folder: Path, cfg: HomomorphicConfig, rng: np.random.Generator, manifest: dict,
-                       progress: bool, cutoff_scale: float) -> None:
+                       progress: bool) -> None:
     frames = np.load(folder / "frames.npy", mmap_mode="r")
     n, h, w, _ = frames.shape
-    cutoffs = augment.draw_cutoffs(rng, cfg.variants * n, cfg.variant, tuple(cfg.cutoff_range),
-                                   cutoff_scale).reshape(cfg.variants, n)
+    cutoffs = augment.draw_cutoffs(rng, cfg.variants * n, cfg.variant, tuple(cfg.cutoff_range)).reshape(cfg.variants, n)
     out = np.lib.format.open_memmap(folder / "homomorphic.npy", "w+", np.uint8, (cfg.variants, n, h, w, 3))
     chunk = 64  # frames per FFT call: large enough to amortise, small enough for memory
     for v in tqdm(range(cfg.variants), desc="homomorphic", unit="variant", disable=not progress):

@@ -151,11 +151,17 @@ def mean_training_depth(scenes: list[layout.Scene], ids: list[str], shape: tuple
 
 
 def summarize_seeds(per_seed: dict[str, dict]) -> dict:
-    """Mean and std over seeds of the overall metrics. per_seed: s<seed> -> evaluate_depths result.
-    A metric no seed could compute (no background anywhere) is NaN in both."""
+    """Mean and sample std (ddof 1) over seeds of the overall metrics. per_seed: s<seed> ->
+    evaluate_depths result. A metric no seed could compute (no background anywhere) is NaN in both;
+    the std of a single seed is NaN."""
     values = {k: np.array([r["overall"][k] for r in per_seed.values()], dtype=np.float64) for k in FRAME_KEYS}
+
+    def sample_std(v: np.ndarray) -> float:
+        finite = v[np.isfinite(v)]
+        return float(finite.std(ddof=1)) if len(finite) > 1 else float("nan")
+
     return {"mean": {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in values.items()},
-            "std": {k: float(np.nanstd(v)) if np.isfinite(v).any() else float("nan") for k, v in values.items()}}
+            "std": {k: sample_std(v) for k, v in values.items()}}
 
 
 def without_frames(result: dict) -> dict:

@@ -69,7 +69,7 @@ def make_figures(settings: FigureSettings, evals: dict[str, dict], folder: Path,
                 "background_masks": _background_masks(view, folder),
                 "homomorphic": _homomorphic(view, cache.width, cache.height, settings, folder),
                 "ulap_scatter": _ulap_scatter(view, cache.width, cache.height, folder)}
-    captions.update(_frame_gap_and_lvw(scenes, settings, folder))
+    captions.update(_frame_gap_and_lvw(scenes, settings, folder, (cache.height, cache.width)))
     curves = _training_curves(settings, curves_root, folder)
     if curves:
         captions["training_curves"] = curves
@@ -105,15 +105,14 @@ def _background_masks(view: _TestView, folder: Path) -> str:
 
 def _homomorphic(view: _TestView, width: int, height: int, settings: FigureSettings, folder: Path) -> str:
     hom = settings.homomorphic
-    low, high = augment.cutoff_span(hom.variant, tuple(hom.cutoff_range),
-                                    resolution_scale(settings.reference_width, width))
+    low, high = augment.cutoff_span(hom.variant, tuple(hom.cutoff_range))
     rgb = np.asarray(view.split.frames[view.picks[0]])
-    cutoffs = [0.0, *np.round(np.linspace(max(low, high / 8), high, 4), 1)]
+    cutoffs = [0.0, *np.round(np.linspace(max(low, high / 8), high, 4), 3)]
     figure_panels([(f"F0 = {c:g}", augment.homomorphic_filter(rgb, c, hom.order, hom.variant), None)
                    for c in cutoffs], folder / "homomorphic.png")
     return (f"Homomorphic filtering ({hom.variant} variant) of a {width}x{height} training frame at cutoffs across "
-            f"the range training draws from, F0 in [{low:g}, {high:g}] cycles per frame: the paper's range scaled by "
-            f"{width}/{settings.reference_width}. F0 = 0 is the original.")
+            f"the range training draws from, F0 in [{low:g}, {high:g}] of each axis's Nyquist frequency (the paper's "
+            f"250 of 320 bins at 640 wide is 0.78), the same share of the spectrum at any size. F0 = 0 is the original.")
 
 
 def _ulap_scatter(view: _TestView, width: int, height: int, folder: Path) -> str:
@@ -128,8 +127,9 @@ def _ulap_scatter(view: _TestView, width: int, height: int, folder: Path) -> str
     return "The ULAP cue against ground-truth depth on the test split (the paper: r = 0.46 on FLSea)."
 
 
-def _frame_gap_and_lvw(scenes: list, settings: FigureSettings, folder: Path) -> dict[str, str]:
-    """frame_gap.png and lvw.png, on the first scene with an in-air twin and true poses (none: no figures)."""
+def _frame_gap_and_lvw(scenes: list, settings: FigureSettings, folder: Path, size: tuple[int, int]) -> dict[str, str]:
+    """frame_gap.png and lvw.png, on the first scene with an in-air twin and true poses (none: no figures).
+    size: the training (height, width), at which lvw.png shows the window training uses."""
     scene = next((s for s in scenes if s.twin_root is not None and (s.root / "poses.txt").exists()), None)
     if scene is None:
         return {}
@@ -141,6 +141,7 @@ def _frame_gap_and_lvw(scenes: list, settings: FigureSettings, folder: Path) -> 
                                           zip(gaps["gaps"], gaps["underwater"], gaps["in_air"])) + ".")}
     frame = frame_gap.most_background_frame(scene)
     tgt, err, _ = frame_gap.true_geometry_reprojection(scene, frame, frame + 1, settings.alpha)
+    tgt, err = resize_to(tgt, size), resize_to(err.astype(np.float32), size)
     lvw = settings.lvw
     kernel = lvw_kernel_at(lvw.kernel, resolution_scale(settings.reference_width, tgt.shape[1]))
     weight = local_variation_weight(torch.from_numpy(tgt).permute(2, 0, 1)[None], kernel, lvw.normalize)[0, 0].numpy()

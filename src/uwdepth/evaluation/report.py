@@ -66,7 +66,10 @@ def row_switches(settings: tuple | None) -> dict:
     if settings is None:
         return {**{name: "" for name in SWITCHES}, "alpha": float("nan")}
     loss, augment = settings
-    return {**{name: "x" if on(loss, augment) else "" for name, on in SWITCHES.items()}, "alpha": loss.alpha}
+    cells = {name: "x" if on(loss, augment) else "" for name, on in SWITCHES.items()}
+    if loss.lvw.enabled and loss.lvw.mean_one:
+        cells["LVW"] = "x, mean 1"  # the control row
+    return {**cells, "alpha": loss.alpha}
 
 
 def write_metrics(folder: Path, files: dict[str, dict]) -> None:

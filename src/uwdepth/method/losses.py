@@ -20,52 +20,68 @@ SSIM_C1, SSIM_C2 = 0.01**2, 0.03**2
 def _box_filter(x: torch.Tensor, kernel: int) -> torch.Tensor:
     """Mean over a kernel x kernel window with reflection padding; keeps [B,C,H,W].
 
-    Large windows (LVW's 25x25) are pooled as two 1-D passes: 2k instead of k^2
-    additions per pixel, the same mean up to rounding.
+    A depthwise convolution: on CPU oneDNN runs it forward and backward several times faster
+    than ``avg_pool2d`` with stride 1, and faster still with channels in groups of a multiple of
+    16, so the B*C independent planes are regrouped that way where they divide (reports/bench.md).
+    Windows above 3x3 (LVW's 25x25) are two 1-D passes, 2k instead of k^2 multiply-adds per
+    pixel, the same mean up to rounding.
     """
+    b, c, h, w = x.shape
+    group = next((g for g in (144, 96, 48, 16) if (b * c) % g == 0), c)
     pad = kernel // 2
-    padded = F.pad(x, (pad, pad, pad, pad), mode="reflect")
+    padded = F.pad(x.reshape(-1, group, h, w), (pad, pad, pad, pad), mode="reflect")
     if kernel <= 3:
-        return F.avg_pool2d(padded, kernel, stride=1)
-    return F.avg_pool2d(F.avg_pool2d(padded, (kernel, 1), stride=1), (1, kernel), stride=1)
+        weight = torch.full((group, 1, kernel, kernel), 1.0 / kernel**2, dtype=x.dtype, device=x.device)
+        return F.conv2d(padded, weight, groups=group).reshape(b, c, h, w)
+    column = torch.full((group, 1, kernel, 1), 1.0 / kernel, dtype=x.dtype, device=x.device)
+    return F.conv2d(F.conv2d(padded, column, groups=group), column.transpose(2, 3), groups=group).reshape(b, c, h, w)
 
 
 def ssim_loss(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """(1 - SSIM) / 2 over 3x3 windows, clamped to [0, 1], per pixel and channel.
 
-    x, y: [B,C,H,W] in [0,1]. Returns [B,C,H,W]. The five local moments are pooled in
-    one call over stacked channels, which is markedly faster than five separate pools.
+    x: [B,C,H,W] or [N,B,C,H,W] in [0,1] (N predictions of the same targets); y: [B,C,H,W]
+    in [0,1], shared by all N. Returns x's shape. The target's two local moments are pooled
+    once, not once per prediction, and each side's moments in one call over stacked channels.
     """
-    c = x.shape[1]
-    moments = _box_filter(torch.cat([x, y, x * x, y * y, x * y], 1), 3)
-    mu_x, mu_y, xx, yy, xy = moments.split(c, dim=1)
+    c, (h, w) = x.shape[-3], x.shape[-2:]
+    preds = x.reshape(-1, *y.shape)  # [N,B,C,H,W]
+    n = preds.shape[0]
+    mu_y, yy = _box_filter(torch.cat([y, y * y], 1), 3).split(c, dim=1)
+    stacked = torch.cat([preds, preds * preds, preds * y], 2).reshape(n * y.shape[0], 3 * c, h, w)
+    mu_x, xx, xy = _box_filter(stacked, 3).reshape(n, -1, 3 * c, h, w).split(c, dim=2)
     sigma_x = xx - mu_x * mu_x
     sigma_y = yy - mu_y * mu_y
     sigma_xy = xy - mu_x * mu_y
     numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
     denominator = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
-    return torch.clamp((1 - numerator / denominator) / 2, 0, 1)
+    return torch.clamp((1 - numerator / denominator) / 2, 0, 1).reshape(x.shape)
 
 
 def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float) -> torch.Tensor:
     """Per-pixel reprojection error alpha * L1 + (1 - alpha) * SSIM loss.
 
-    pred, target: [B,3,H,W] in [0,1]. Returns [B,1,H,W]. Monodepth2 uses alpha = 0.15;
-    the paper argues for 0.1 underwater, where L1 is swamped by lighting changes.
+    pred: [B,3,H,W] or [N,B,3,H,W] in [0,1]; target: [B,3,H,W] in [0,1], shared by all N.
+    Returns [B,1,H,W] or [N,B,1,H,W]. Monodepth2 uses alpha = 0.15; the paper argues for 0.1
+    underwater, where L1 is swamped by lighting changes.
     """
-    l1 = (pred - target).abs().mean(1, keepdim=True)
+    channel = pred.dim() - 3
+    l1 = (pred - target).abs().mean(channel, keepdim=True)
     if alpha == 1.0:
         return l1
-    return alpha * l1 + (1 - alpha) * ssim_loss(pred, target).mean(1, keepdim=True)
+    return alpha * l1 + (1 - alpha) * ssim_loss(pred, target).mean(channel, keepdim=True)
 
 
-def local_variation_weight(img: torch.Tensor, kernel: int = 25, normalize: str = "image") -> torch.Tensor:
+def local_variation_weight(img: torch.Tensor, kernel: int = 25, normalize: str = "image",
+                           mean_one: bool = False) -> torch.Tensor:
     """LVW: local variance E[x^2] - E[x]^2 over kernel x kernel windows, min-max normalised.
 
     Texture-less open water has near-zero local variance, so its unreliable
     reprojection errors get little weight. img: [B,3,H,W] in [0,1]; the variance is
     computed per channel and averaged. normalize: "image" (each image to [0,1]) or
-    "batch" (one min and max over the whole batch, as the authors' code). Returns [B,1,H,W].
+    "batch" (one min and max over the whole batch, as the authors' code). mean_one: rescale each
+    image's weights to mean 1, a control that keeps LVW's pattern but not the shrinking of the
+    reprojection term against smoothness that sparse weights cause. Returns [B,1,H,W].
     """
     moments = _box_filter(torch.cat([img, img * img], 1), kernel)
     mean, mean_sq = moments.split(img.shape[1], dim=1)
@@ -78,7 +94,10 @@ def local_variation_weight(img: torch.Tensor, kernel: int = 25, normalize: str =
         hi = flat.max(1).values.view(-1, 1, 1, 1)
     else:
         raise ValueError(f"normalize must be 'image' or 'batch', got {normalize!r}")
-    return (variance - lo) / (hi - lo).clamp_min(1e-12)
+    weight = (variance - lo) / (hi - lo).clamp_min(1e-12)
+    if mean_one:
+        weight = weight / weight.mean((1, 2, 3), keepdim=True).clamp_min(1e-12)
+    return weight
 
 
 def correlation_loss(depth: torch.Tensor, prior: torch.Tensor, reduce: str = "image",
@@ -134,16 +153,18 @@ def self_supervised_loss(warped: torch.Tensor, sources: torch.Tensor, target: to
     """
     S, n_src, B = warped.shape[:3]
     h, w = target.shape[-2:]
-    reprojection = photometric_error(warped.reshape(S * n_src * B, 3, h, w),
-                                     target.repeat(S * n_src, 1, 1, 1), config.alpha).reshape(S, n_src, B, h, w)
+    # One photometric call for every warped source and, for automasking, every un-warped one.
+    preds = torch.cat([sources.unsqueeze(0), warped]) if config.automask else warped
+    errors = photometric_error(preds.reshape(-1, B, 3, h, w), target, config.alpha).reshape(-1, n_src, B, h, w)
+    reprojection = errors[-S:]
     lvw_cfg = config.lvw
-    lvw = local_variation_weight(target, lvw_cfg.kernel, lvw_cfg.normalize)[:, 0] if lvw_cfg.enabled else None
+    lvw = (local_variation_weight(target, lvw_cfg.kernel, lvw_cfg.normalize, lvw_cfg.mean_one)[:, 0]
+           if lvw_cfg.enabled else None)
     if lvw is not None:
         reprojection = reprojection * lvw
     candidates = [reprojection]
     if config.automask:
-        identity = photometric_error(sources.reshape(n_src * B, 3, h, w), target.repeat(n_src, 1, 1, 1),
-                                     config.alpha).reshape(1, n_src, B, h, w)
+        identity = errors[:1]
         if noise is not None:
             identity = identity + noise.reshape(1, n_src, B, h, w)
         if lvw is not None and lvw_cfg.weight_identity:

@@ -43,8 +43,7 @@ _TRAIN = TrainConfig()  # a run's defaults are the params' defaults
 class RunConfig:
     """Everything one training run needs; built by a stage from the validated params.
 
-    loss: the row's loss with its pixel parameters at the training resolution (see from_config);
-    cutoff_scale: training width / reference width, for the homomorphic cutoffs."""
+    loss: the row's loss with its pixel parameters at the training resolution (see from_config)."""
 
     model: ModelConfig
     loss: LossConfig
@@ -60,7 +59,6 @@ class RunConfig:
     checkpoint_every: int = _TRAIN.checkpoint_every
     log_every: int = _TRAIN.log_every
     device: str = _TRAIN.device
-    cutoff_scale: float = 1.0
 
     @classmethod
     def from_config(cls, train: TrainConfig, model: ModelConfig, loss: LossConfig, augment: AugmentConfig, seed: int,
@@ -69,7 +67,7 @@ class RunConfig:
         """Assemble a run from the validated sections. scale: training width / the reference width the
         paper's pixel parameters refer to, applied here and only here; steps, lr_step: a phase's own
         schedule instead of train.steps and train.lr_step."""
-        return cls(model=model, loss=loss_at_resolution(loss, scale), augment=augment, cutoff_scale=scale,
+        return cls(model=model, loss=loss_at_resolution(loss, scale), augment=augment,
                    frame_ids=tuple(train.frame_ids), steps=steps or train.steps, batch_size=train.batch_size,
                    lr=train.lr, lr_step=lr_step or train.lr_step, lr_gamma=train.lr_gamma, seed=seed, use_twin=use_twin,
                    checkpoint_every=train.checkpoint_every, log_every=train.log_every, device=train.device)
@@ -81,6 +79,10 @@ class RunConfig:
 
 
 # ---------------------------------------------------------------- batches
+# The kinds of random draw, one stream each (0 is the batch order, Batcher.indices).
+STREAM_FLIP, STREAM_JITTER, STREAM_HOMOMORPHIC = 2, 3, 4
+
+
 class Batcher:
     """Assembles training batches from a cache split, deterministically per step.
 
@@ -90,9 +92,8 @@ class Batcher:
     """
 
     def __init__(self, split: SplitCache, Ks: dict[int, np.ndarray], frame_ids: tuple[int, ...],
-                 augment: AugmentConfig, use_twin: bool = False, cutoff_scale: float = 1.0) -> None:
+                 augment: AugmentConfig, use_twin: bool = False) -> None:
         self.split = split
-        self.cutoff_scale = cutoff_scale
         self.images = split.twin if use_twin else split.frames
         if self.images is None:
             raise UwdepthError("in-air pretraining needs the in-air twin, which this dataset does not have")
@@ -122,7 +123,12 @@ class Batcher:
         return rng.choice(len(self.samples), size=batch_size, replace=batch_size > len(self.samples))
 
     def batch(self, step: int, batch_size: int, seed: int, rows: np.ndarray | None = None, rank: int = 0) -> dict:
-        rng = np.random.default_rng([seed, step, 1, rank])
+        """The batch of ``step``. Each kind of random draw has its own stream, seeded by (seed, step, kind,
+        rank): a row that turns one augmentation on leaves every other draw, and the batch order, as
+        they are in the row it is compared with."""
+        def stream(kind: int) -> np.random.Generator:
+            return np.random.default_rng([seed, step, kind, rank])
+
         if rows is None:
             rows = self.indices(step, batch_size, seed)
         frames = self.samples[rows]  # [B,F] frame indices
@@ -132,13 +138,15 @@ class Batcher:
         if hom is not None and hom.apply_to == "input_and_target":
             # The authors' code: every frame filtered on its own, loss targets included (cached copies).
             V = self.split.homomorphic.shape[0]
+            rng = stream(STREAM_HOMOMORPHIC)
             choice = rng.integers(0, V, size=frames.shape)
             use = rng.random(frames.shape) < hom.p
             filtered = self.split.homomorphic[choice.reshape(-1), frames.reshape(-1)].reshape(targets.shape)
             inputs = targets = np.where(use[..., None, None, None], filtered, targets)
         elif hom is not None:
             # The paper: one cutoff per sample, shared by its frames, on the network input only.
-            cutoffs = aug.draw_cutoffs(rng, len(rows), hom.variant, tuple(hom.cutoff_range), self.cutoff_scale)
+            rng = stream(STREAM_HOMOMORPHIC)
+            cutoffs = aug.draw_cutoffs(rng, len(rows), hom.variant, tuple(hom.cutoff_range))
             cutoffs = np.where(rng.random(len(rows)) < hom.p, cutoffs, 0.0)
             flat = targets.reshape(-1, *targets.shape[2:])
             inputs = aug.homomorphic_filter_batch(flat, np.repeat(cutoffs, frames.shape[1]), hom.order,
@@ -146,7 +154,7 @@ class Batcher:
         prior = np.asarray(self.split.prior[frames[:, 0]], dtype=np.float32)[:, None]
         K = self.K[frames[:, 0]].copy()
         if self.augment.flip:
-            flip = rng.random(len(rows)) < 0.5
+            flip = stream(STREAM_FLIP).random(len(rows)) < 0.5
             inputs = np.where(flip[:, None, None, None, None], inputs[:, :, :, ::-1], inputs)
             targets = np.where(flip[:, None, None, None, None], targets[:, :, :, ::-1], targets)
             prior = np.where(flip[:, None, None, None], prior[..., ::-1], prior)
@@ -158,7 +166,8 @@ class Batcher:
         targets_t = to_tensor(targets)
         inputs_t = targets_t if inputs is targets else to_tensor(inputs)
         if self.augment.color_jitter:  # network input only, as Monodepth2
-            inputs_t = aug.color_jitter(inputs_t, torch.Generator().manual_seed(int(rng.integers(2**31))))
+            jitter_seed = int(stream(STREAM_JITTER).integers(2**31))
+            inputs_t = aug.color_jitter(inputs_t, torch.Generator().manual_seed(jitter_seed))
         K_t = torch.from_numpy(K)
         return {"inputs": inputs_t, "targets": targets_t, "prior": torch.from_numpy(np.ascontiguousarray(prior)),
                 "K": K_t, "inv_K": torch.linalg.inv(K_t)}
@@ -185,11 +194,12 @@ def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tu
 
 def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, loss: LossConfig,
                     model: ModelConfig, frame_ids: tuple[int, ...], noise_generator: torch.Generator | None = None,
-                    autocast: bool = False) -> dict[str, torch.Tensor]:
+                    autocast: bool = False, loss_fn: Callable[..., dict] = self_supervised_loss) -> dict[str, torch.Tensor]:
     """One self-supervised step's loss terms for a batch (see :class:`Batcher`).
 
     All scales and sources are warped in a single ``grid_sample`` call: the
     lower-scale disparities are upsampled to full resolution first (Monodepth2).
+    loss_fn: :func:`self_supervised_loss` or a compiled copy of it (the benchmark's lever).
     """
     inputs, targets = batch["inputs"], batch["targets"]
     B, Fn, _, H, W = inputs.shape
@@ -211,8 +221,7 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
     noise = None
     if loss.automask:
         noise = torch.randn((n_src, B, 1, H, W), generator=noise_generator).to(targets.device) * 1e-5
-    return self_supervised_loss(warped, sources, targets[:, 0], disps, depth[:B], batch["prior"], config=loss,
-                                noise=noise)
+    return loss_fn(warped, sources, targets[:, 0], disps, depth[:B], batch["prior"], config=loss, noise=noise)
 
 
 # ---------------------------------------------------------------- the loop
@@ -243,7 +252,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     opt = _Optimisation.build(run, device, world, init_from, networks)
     nets, params = opt.nets, opt.params
     batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
-                      run.augment, use_twin=run.use_twin, cutoff_scale=run.cutoff_scale)
+                      run.augment, use_twin=run.use_twin)
     fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True) + _code_fingerprint()
                                   + (_folder_fingerprint(init_from) if init_from is not None else ""))
     checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, fingerprint, writes=rank == 0)
@@ -298,8 +307,10 @@ class _Optimisation:
         nets = networks or build_networks(run.model)
         if init_from is not None:
             ckpt.load_weights(init_from, nets.depth, nets.pose)
-        nets.depth.to(device).train()
-        nets.pose.to(device).train()
+        # channels_last: the convolutions' forward and backward run faster in oneDNN and cuDNN
+        # (reports/bench.md, the levers); the weights saved are the same numbers.
+        nets.depth.to(device, memory_format=torch.channels_last).train()
+        nets.pose.to(device, memory_format=torch.channels_last).train()
         depth_model, pose_model = nets.depth, nets.pose
         if world > 1:
             from torch.nn.parallel import DistributedDataParallel as DDP

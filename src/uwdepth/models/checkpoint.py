@@ -39,7 +39,7 @@ def save_weights(folder: Path, depth_net: DepthNet, pose_net: PoseNet | None, in
         if nets[net] is None:
             continue
         module = getattr(nets[net], part)
-        state = {k: v.detach().cpu() for k, v in module.state_dict().items()}
+        state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}  # trained channels_last
         if part == "encoder" and getattr(module, "num_ch_enc", None) == [64, 64, 128, 256, 512]:
             # A full-width ResNet: add the (zero, unused) ImageNet head that Monodepth2's own
             # encoders expect, so the files load there with a strict load_state_dict.

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from uwdepth.tools.bench.markdown import bench_markdown
 from uwdepth.tools.bench.pipeline import bench_dvc, bench_end_to_end
 
 PAPER_MODEL = ModelConfig(encoder="hrnet18", decoder="diffnet", width=1.0, pose_width=1.0)
+BEFORE_SPEEDUP = "befb018"  # main before the depthwise box filters and the single photometric call
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -37,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--paper-size", action="store_true",
                         help="also time the paper configuration at 640x480 (several minutes on 2 cores)")
     parser.add_argument("--paper-probe", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--against", default=BEFORE_SPEEDUP,
+                        help="the commit whose training step today's is timed against (default: %(default)s, "
+                             "main before the faster loss path)")
     return parser
 
 
@@ -57,7 +62,7 @@ def main(argv=None) -> int:
         print(f"end to end: {result['total_s'] / 60:.1f} min")
         return 0
     previous = json.loads((out / "bench.json").read_text()) if (out / "bench.json").exists() else {}
-    results = measure_all(args.tiny, args.paper_size, previous)
+    results = measure_all(args.tiny, args.paper_size, previous, args.against)
     e2e = out / "bench_e2e.json"
     results["end_to_end"] = json.loads(e2e.read_text()) if e2e.exists() else {"note": "not measured"}
     results["peak_rss_mb"] = measure.peak_rss_mb()
@@ -68,9 +73,10 @@ def main(argv=None) -> int:
     return 0
 
 
-def measure_all(tiny: bool, paper_size: bool, previous: dict) -> dict:
+def measure_all(tiny: bool, paper_size: bool, previous: dict, against: str = BEFORE_SPEEDUP) -> dict:
     """Every measurement but the end-to-end run; tiny: seconds-long sizes that only check it works.
-    previous: the last bench.json, whose slow 640x480 figure stays until re-measured."""
+    previous: the last bench.json, whose slow 640x480 figure stays until re-measured; against: the
+    commit whose default step today's is timed against (skipped in tiny runs and outside a git checkout)."""
     rounds = 2 if tiny else 8
     size, counted_size = ((32, 64), (32, 64)) if tiny else ((64, 96), (96, 128))
     paper_batch = 2 if tiny else 8
@@ -79,6 +85,14 @@ def measure_all(tiny: bool, paper_size: bool, previous: dict) -> dict:
     results["train_default"] = measure.bench_training(ModelConfig(), *size, 8, rounds)
     results["train_paper"] = measure.bench_training(PAPER_MODEL, *counted_size, paper_batch, max(2, rounds // 4))
     results["train_default"]["peak_rss_mb"] = measure.peak_rss_per_side("default", *size, 8)
+    results["levers"] = measure.bench_levers(*size, 8, rounds, compile_loss=not tiny)
+    results["monodepth2"] = measure.bench_monodepth2(*size, 8, max(2, rounds // 2))
+    if not tiny:
+        try:
+            results["against_commit"] = measure.bench_against_commit(against)
+        except (OSError, RuntimeError, subprocess.CalledProcessError) as err:
+            results["against_commit"] = {"note": f"not measured: {err}"}
+        results["processes"] = measure.bench_processes()
     results["train_paper"]["peak_rss_mb"] = measure.peak_rss_per_side("paper", *counted_size, paper_batch)
     results["data"] = measure.bench_data(*size, 8, rounds)
     results["data"]["loader_vs_training"] = (results["data"]["loader_frames_per_s"]

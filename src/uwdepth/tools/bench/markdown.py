@@ -21,6 +21,7 @@ def bench_markdown(results: dict) -> str:
              f"{host['threads']} threads" + (f", GPU {host['gpu']}" if "gpu" in host else ", no GPU") + ".", "",
              "| what | measured | target |", "|---|---|---|"]
     lines += _training_rows(results)
+    lines += _speedup_rows(results)
     lines += _data_and_inference_rows(results["data"], results["inference"])
     lines += _pipeline_rows(results["dvc"], results["end_to_end"])
     lines += _paper_size_rows(results.get("paper_640x480"), results["train_paper"])
@@ -30,6 +31,7 @@ def bench_markdown(results: dict) -> str:
               "Where a default training step spends its CPU time (self time, top ops):", "",
               "| op | share |", "|---|---|"]
     lines += [f"| `{op['op']}` | {op['share_%']}% |" for op in results["train_default"]["profile"]]
+    lines += _lever_rows(results.get("levers"), results.get("processes"))
     stages = results["end_to_end"].get("stages")
     if stages:
         lines += ["", "End-to-end time per stage:", "", "| stage | seconds |", "|---|---|"]
@@ -49,6 +51,61 @@ def _training_rows(results: dict) -> list[str]:
                      f"{_mb(rss['reference'])} | " + (_target(step["speedup"], 1.5) if label == "default" else "-") + " |")
         lines.append(f"| achieved compute, {label} | {step['achieved_gflop_s']:.1f} GFLOP/s = "
                      f"{100 * step['achieved_gflop_s'] / matmul:.1f}% of dense matmul ({matmul:.1f} GFLOP/s) | - |")
+    return lines
+
+
+def _speedup_rows(results: dict) -> list[str]:
+    """Today's default step against an earlier commit's and against the original Monodepth2 trainer."""
+    lines = []
+    before = results.get("against_commit", {})
+    for key in ("threads1", "threads2"):
+        if key in before:
+            b = before[key]
+            lines.append(f"| default step vs commit {before['commit']} ({key[-1]} thread(s), fresh processes, "
+                         f"alternating) | {b['now_frames_per_s']:.1f} vs {b['before_frames_per_s']:.1f} frames/s = "
+                         f"**{b['speedup']:.2f}x**; losses {b['loss_now']:.6f} vs {b['loss_before']:.6f} | "
+                         f"{_target(b['speedup'], 1.5)} |")
+    if "note" in before:
+        lines.append(f"| default step vs an earlier commit | {before['note']} | - |")
+    md2 = results.get("monodepth2", {})
+    if "speedup" in md2:
+        lines.append(f"| full width (ResNet-18 x1.0, {md2['width']}x{md2['height']}, batch {md2['batch']}, fp32) vs "
+                     f"Monodepth2's `Trainer.process_batch` + backward | {md2['uwdepth_frames_per_s']:.1f} vs "
+                     f"{md2['monodepth2_frames_per_s']:.1f} frames/s = **{md2['speedup']:.2f}x** | "
+                     f"{_target(md2['speedup'], 1.5)} |")
+    elif md2:
+        lines.append(f"| full width vs Monodepth2's trainer | {md2['note']} | - |")
+    return lines
+
+
+LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
+                  "bf16_autocast": "not kept on CPU (used on CUDA only)",
+                  "pose_one_call": "not kept: batch norm would pool both pairs' statistics, a different computation",
+                  "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
+
+
+def _lever_rows(levers: dict | None, processes: dict | None) -> list[str]:
+    """One row per lever of the default step, its measured effect and whether training uses it."""
+    if not levers:
+        return []
+    lines = ["", "Levers of the default step (resnet18 x0.25, 96x64, batch 8, the full method's loss), each "
+             "alternating with the step as training runs it, in one process:", "",
+             "| lever | seconds per step | speedup | loss change | kept |", "|---|---|---|---|---|"]
+    for name, verdict in LEVER_VERDICTS.items():
+        if name in levers:
+            lever = levers[name]
+            lines.append(f"| {name} | {lever['seconds']:.3f} vs {levers['step']['seconds']:.3f} | "
+                         f"{lever['speedup']:.2f}x | {lever['loss_diff']:.1e} | {verdict} |")
+    if levers.get("compile_first_call_s") is not None:
+        lines.append(f"| (compiling the loss) | first call {levers['compile_first_call_s']:.0f} s with the inductor "
+                     f"cache at {levers['inductor_cache']} | | | |")
+    if processes:
+        cores = processes["cores"]
+        lines.append(f"| three seeds as 3 processes x 1 thread vs one process x {cores} threads | "
+                     f"{processes['three_processes_1_thread_frames_per_s']:.1f} vs "
+                     f"{processes[f'one_process_{cores}_threads_frames_per_s']:.1f} frames/s | "
+                     f"{processes['three_processes_1_thread_frames_per_s'] / processes[f'one_process_{cores}_threads_frames_per_s']:.2f}x "
+                     "| 0 | kept: a train stage runs its seeds side by side |")
     return lines
 
 

@@ -209,7 +209,7 @@ def matmul_gflops(n: int = 1024, seconds: float = 1.5) -> float:
 def bench_data(height: int, width: int, batch_size: int, rounds: int) -> dict:
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 255, (600, height, width, 3), dtype=np.uint8)
-    cutoff = 120 * width / 968
+    cutoff = 0.25  # a quarter of the Nyquist frequency
     fast = augment.homomorphic_filter(frames[0], cutoff)
     slow = straightforward_homomorphic(frames[0], cutoff)
     max_diff = int(np.abs(fast.astype(int) - slow.astype(int)).max())
@@ -278,3 +278,158 @@ def machine() -> dict:
     if torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
     return info
+
+
+STEP_PROBE = Path(__file__).with_name("step_probe.py")
+
+
+def _probe_step(src: Path, threads: int, steps: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": str(threads)}
+    result = subprocess.run([sys.executable, str(STEP_PROBE), str(threads), str(steps)], env=env,
+                            capture_output=True, text=True, timeout=1800)
+    if result.returncode != 0:
+        raise RuntimeError(f"step probe on {src} failed: {result.stderr.strip().splitlines()[-1:]}")
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: int = 3, steps: int = 6) -> dict:
+    """The default training step of this checkout against the commit ``ref`` (its src/ taken with
+    git archive), each in fresh child processes, alternating round by round so drift cancels.
+    Returns per thread count the median seconds per step of each side, the speedup and both losses."""
+    import tarfile
+    import tempfile
+
+    here = Path(__file__).resolve().parents[3]  # this checkout's src/
+    commit = subprocess.run(["git", "rev-parse", "--short", ref], cwd=here, capture_output=True, text=True,
+                            check=True).stdout.strip()
+    out = {"commit": commit}
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = Path(tmp) / "src.tar"
+        subprocess.run(["git", "archive", "-o", str(archive), commit, "src"], cwd=here.parent, check=True)
+        with tarfile.open(archive) as tar:
+            tar.extractall(tmp, filter="data")
+        sides = {"before": Path(tmp) / "src", "now": here}
+        for n in threads:
+            seen = {side: [] for side in sides}
+            losses = {}
+            for _ in range(rounds):
+                for side, src in sides.items():
+                    probe = _probe_step(src, n, steps)
+                    seen[side].append(probe["seconds_per_step"])
+                    losses[side] = probe["loss"]
+            before, now = float(np.median(seen["before"])), float(np.median(seen["now"]))
+            out[f"threads{n}"] = {"before_s": before, "now_s": now, "speedup": before / now,
+                                  "before_frames_per_s": 8 / before, "now_frames_per_s": 8 / now,
+                                  "loss_before": losses["before"], "loss_now": losses["now"]}
+    return out
+
+
+def _pose_in_one_call(pose_net, inputs: torch.Tensor, frame_ids) -> list[torch.Tensor]:
+    """The lever "both pairs in one pose-net call": batch norm then pools statistics over both
+    pairs, so this is a different computation from training's, measured only for its speed."""
+    from uwdepth.method.geometry import pose_from_parameters
+
+    target = inputs[:, 0]
+    pairs = [torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
+             for j, fid in enumerate(frame_ids[1:], start=1)]
+    axis, trans = pose_net(torch.cat(pairs))
+    B = inputs.shape[0]
+    return [pose_from_parameters(axis[k * B:(k + 1) * B].float(), trans[k * B:(k + 1) * B].float(), invert=fid < 0)
+            for k, fid in enumerate(frame_ids[1:])]
+
+
+def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_loss: bool = True) -> dict:
+    """Each lever of the default step (resnet18 x0.25, the full method's loss) against the step as
+    training runs it, all alternating in this process. Returns seconds per step and speedup per lever."""
+    import copy
+    from unittest import mock
+
+    from uwdepth.method import train as training
+    from uwdepth.method.losses import self_supervised_loss
+
+    model, frame_ids = ModelConfig(), (0, -1, 1)
+    loss = LossConfig(automask=True, lvw=LvwConfig(enabled=True, kernel=3), corr=CorrConfig(enabled=True))
+    torch.manual_seed(0)
+    nets = build_networks(model)
+    batch = _synthetic_batch(batch_size, height, width)
+    channels_last = copy.deepcopy(nets)
+    channels_last.depth.to(memory_format=torch.channels_last)
+    channels_last.pose.to(memory_format=torch.channels_last)
+    compiled = torch.compile(self_supervised_loss, dynamic=False) if compile_loss else None
+
+    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=None):
+        def run():
+            params = list(networks.depth.parameters()) + list(networks.pose.parameters())
+            with mock.patch.object(training, "predict_poses", poses or training.predict_poses):
+                out = training_losses(networks.depth, networks.pose, batch, loss, model, frame_ids,
+                                      torch.Generator().manual_seed(1), autocast=autocast, loss_fn=loss_fn)
+            out["loss"].float().backward()
+            for p in params:
+                p.grad = None
+            return float(out["loss"])
+        return run
+
+    fns = {"step": step(), "channels_last": step(channels_last), "bf16_autocast": step(autocast=True),
+           "pose_one_call": step(poses=_pose_in_one_call)}
+    compile_s = None
+    if compiled is not None:
+        fns["compiled_loss"] = step(loss_fn=compiled)
+        start = time.perf_counter()
+        fns["compiled_loss"]()
+        compile_s = time.perf_counter() - start
+    losses = {k: fn() for k, fn in fns.items()}
+    seconds = _alternate(fns, rounds)
+    out = {name: {"seconds": s, "speedup": seconds["step"] / s, "loss_diff": abs(losses[name] - losses["step"])}
+           for name, s in seconds.items()}
+    out["compile_first_call_s"] = compile_s
+    out["inductor_cache"] = os.environ.get("TORCHINDUCTOR_CACHE_DIR", "default")
+    return out
+
+
+def bench_processes(steps: int = 6) -> dict:
+    """Three seeds side by side, the way a train stage runs them on CPU: three processes of one
+    thread each against one process of every core, run three times. Returns frames/s of each plan."""
+    here = Path(__file__).resolve().parents[3]
+    cores = len(os.sched_getaffinity(0))
+    env = {**os.environ, "PYTHONPATH": str(here), "OMP_NUM_THREADS": "1"}
+    start = time.perf_counter()
+    children = [subprocess.Popen([sys.executable, str(STEP_PROBE), "1", str(steps)], env=env, stdout=subprocess.PIPE,
+                                 text=True) for _ in range(3)]
+    per_step = [json.loads(c.communicate(timeout=1800)[0].strip().splitlines()[-1])["seconds_per_step"] for c in children]
+    side_by_side = 3 * 8 / float(np.median(per_step))
+    one = _probe_step(here, cores, steps)["seconds_per_step"]
+    return {"three_processes_1_thread_frames_per_s": side_by_side, f"one_process_{cores}_threads_frames_per_s": 8 / one,
+            "wall_s": time.perf_counter() - start, "cores": cores}
+
+
+def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> dict:
+    """uwdepth's step against the original Monodepth2 ``Trainer.process_batch`` plus backward, at
+    full width (ResNet-18 depth and separate pose networks), Monodepth2's loss, fp32, alternating."""
+    from uwdepth.tools.bench.monodepth2 import monodepth2_imports, monodepth2_step
+
+    batch = _synthetic_batch(batch_size, height, width)
+    try:
+        context = monodepth2_imports()
+        trainer = context.__enter__()
+    except ImportError as err:
+        return {"note": f"the monodepth2 package is not installed ({err})"}
+    try:
+        original = monodepth2_step(trainer, batch["inputs"], batch["K"])
+        model = ModelConfig(width=1.0, pose_width=1.0)
+        nets = build_networks(model)
+        params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+        loss = LossConfig(alpha=0.15, automask=True)  # Monodepth2's: 0.85 SSIM + 0.15 L1, automasking
+
+        def ours() -> float:
+            out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1), torch.Generator().manual_seed(1))
+            out["loss"].backward()
+            for p in params:
+                p.grad = None
+            return float(out["loss"])
+
+        seconds = _alternate({"monodepth2": original, "uwdepth": ours}, rounds)
+    finally:
+        context.__exit__(None, None, None)
+    return {"height": height, "width": width, "batch": batch_size,
+            "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
+            "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"]}

@@ -93,9 +93,12 @@ def reference_losses(depth_net, pose_net, batch: dict, loss: LossConfig, model: 
                               for j in range(1, len(frame_ids))], 1) + noise[:, :, 0].transpose(0, 1)
         if loss.lvw.enabled:
             lvw = _reference_lvw(target, loss.lvw.kernel, loss.lvw.normalize)
+            if loss.lvw.mean_one:
+                lvw = lvw / lvw.mean((1, 2, 3), keepdim=True)
             reprojection = reprojection * lvw
             identity = identity * lvw if loss.lvw.weight_identity else identity
-        reproj_total = reproj_total + torch.cat([identity, reprojection], 1).min(1).values.mean()
+        candidates = [identity, reprojection] if loss.automask else [reprojection]
+        reproj_total = reproj_total + torch.cat(candidates, 1).min(1).values.mean()
         colour = F.interpolate(target, size=disp.shape[-2:], mode="area") if s else target
         smooth_total = smooth_total + loss.smoothness * smoothness_loss(disp, colour) / 2**s
     total = (reproj_total + smooth_total) / 4
@@ -114,7 +117,7 @@ def straightforward_homomorphic(rgb: np.ndarray, cutoff: float, order: int = 2) 
     log_y = np.log(yuv[..., 0] / 255.0 + augment.LOG_EPS)
     h, w = log_y.shape
     v, u = np.meshgrid(np.arange(h) - h // 2, np.arange(w) - w // 2, indexing="ij")
-    dist = np.sqrt(u**2 + v**2)
+    dist = np.sqrt((u / (w / 2)) ** 2 + (v / (h / 2)) ** 2)  # fractions of each axis's Nyquist frequency
     with np.errstate(divide="ignore"):
         H = 1.0 / (1.0 + (cutoff / dist) ** (2 * order))
     H[h // 2, w // 2] = 1.0

@@ -1,0 +1,54 @@
+"""Time the default training step of whichever uwdepth is importable (a child of the benchmark).
+
+Run as a script with PYTHONPATH naming a source tree, so that the same harness times today's code
+and an earlier commit's (``measure.bench_against_commit``). It uses only the API every version
+since the one-schema refactor has: ``training_losses``, ``build_networks`` and the config classes.
+
+    python step_probe.py THREADS STEPS  ->  one JSON line: median seconds per step, the loss
+"""
+
+import sys
+
+sys.path.pop(0)  # this folder's modules must not shadow installed ones, nor the tree under test
+
+import json  # noqa: E402
+import time  # noqa: E402
+
+import torch  # noqa: E402
+
+
+def main(threads: int, steps: int) -> dict:
+    from uwdepth.config import CorrConfig, LossConfig, LvwConfig, ModelConfig
+    from uwdepth.method.train import training_losses
+    from uwdepth.models.build import build_networks
+
+    torch.set_num_threads(threads)
+    loss = LossConfig(automask=True, lvw=LvwConfig(enabled=True, kernel=3), corr=CorrConfig(enabled=True))
+    model = ModelConfig()
+    torch.manual_seed(0)
+    nets = build_networks(model)
+    g = torch.Generator().manual_seed(0)
+    B, H, W = 8, 64, 96
+    frames = torch.rand(B, 3, 3, H, W, generator=g)
+    K = torch.eye(4).repeat(B, 1, 1)
+    K[:, 0, 0] = K[:, 1, 1] = 1.2 * W
+    K[:, 0, 2], K[:, 1, 2] = W / 2, H / 2
+    batch = {"inputs": frames, "targets": frames, "prior": torch.rand(B, 1, H, W, generator=g), "K": K,
+             "inv_K": torch.linalg.inv(K)}
+    params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+    times, value = [], None
+    for k in range(steps + 2):
+        start = time.perf_counter()
+        out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1), torch.Generator().manual_seed(1))
+        out["loss"].backward()
+        for p in params:
+            p.grad = None
+        if k >= 2:  # two warm-up steps
+            times.append(time.perf_counter() - start)
+        value = float(out["loss"])
+    times.sort()
+    return {"seconds_per_step": times[len(times) // 2], "loss": value}
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(int(sys.argv[1]), int(sys.argv[2]))))
