@@ -13,12 +13,18 @@ from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.evaluation import claims as verdicts
 from uwdepth.evaluation import report
 from uwdepth.evaluation.evaluate import read_per_frame
-from uwdepth.evaluation.figures import FigureSettings, curve_tables, make_figures
+from uwdepth.evaluation.figures import FigureSettings, curve_tables, make_figures, smoothness_shares
 
 REPORTS = Path("reports")
 # The benchmark's own sanity check beside the paper's claims: does the network beat the mean map?
 AVERAGE_SCENE = verdicts.Claim("ref", "the baseline beats the average-scene map", "abs_rel",
                                ("average_scene", "baseline"), -1)
+# Beside claim (c): LVW with its weights at mean 1 per image, which keeps the reprojection term's size
+# against smoothness (the paper's LVW effect as the yardstick).
+LVW_CONTROL = (verdicts.Claim("c, control", "LVW at mean-1 weights lowers AbsRel", "abs_rel", ("alpha", "lvw_control"),
+                              -1, (0.186, 0.158)),
+               verdicts.Claim("c, control", "LVW at mean-1 weights raises the background error (bg_ratio)", "bg_ratio",
+                              ("alpha", "lvw_control"), +1, (1.396, 1.795)))
 
 
 def _json(path: Path) -> dict:
@@ -46,7 +52,8 @@ def main(argv=None):
     extra = {name: e for name, e in (("start", start), ("uwnet", uwnet)) if "mean" in e}
     with stage_outputs() as out:
         figures, metrics, curves = (out.dir(REPORTS / name) for name in ("figures", "metrics", "curves"))
-        for term, table in curve_tables(tuple(params.ablations), tuple(params.train.seeds)).items():
+        curve_data = curve_tables(tuple(params.ablations), tuple(params.train.seeds))
+        for term, table in curve_data.items():
             table.to_csv(curves / f"{term}.tsv", sep="\t", index=False, float_format="%.6g")
         if all("skipped" in e for e in evals.values()):
             out.write_text(REPORTS / "ablation.md", "No ground-truth test split: evaluation skipped.\n")
@@ -58,14 +65,17 @@ def main(argv=None):
         prior_frames = _per_frame("priors")
         average = prior_frames[prior_frames["run"] == "average_scene"]
         checks = verdicts.evaluate_claims({"average_scene": average, **tables}, [AVERAGE_SCENE]) if len(average) else []
+        checks += verdicts.evaluate_claims(tables, LVW_CONTROL)
         rows = {name: params.ablation(name) for name in params.ablations}
         frame = report.ablation_frame({**evals, **extra}, rows, priors.get("rows"))
         out.write_json(REPORTS / "claims.json", claims)
         report.write_metrics(metrics, report.metrics_files({**evals, **extra}, claims))
         out.write_text(REPORTS / "ablation.csv", frame.to_csv(index=False, float_format="%.5g"))
         captions = make_figures(figure_settings(params), {**evals, **extra}, figures)
+        lvw_rows = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and not loss.lvw.mean_one}
+        shares = report.smoothness_markdown(smoothness_shares(curve_data), lvw_rows)
         out.write_text(REPORTS / "ablation.md", report.ablation_document(frame, len(params.train.seeds), claims, checks,
-                                                                         captions, uwnet.get("skipped")))
+                                                                         captions, uwnet.get("skipped")) + shares)
     counts = {v: sum(c["verdict"] == v for c in claims) for v in verdicts.VERDICTS}
     print(f"report: {len(frame)} rows, {len(captions)} figures; claims {counts}")
 

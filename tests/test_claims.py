@@ -1,24 +1,28 @@
-"""Verdicts on the paper's claims: paired differences, the bootstrap interval, the verdict rule."""
+"""Verdicts on the paper's claims: paired differences, the run-level t interval, the four-way rule."""
 
 import itertools
+import math
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from uwdepth.evaluation.claims import (
+    CLAIMS,
     Claim,
-    bootstrap_interval,
     compare,
     evaluate_claims,
     paired_differences,
+    run_level_interval,
+    t_quantile_975,
     verdict,
 )
 
 
-def table(values: np.ndarray, metric="abs_rel") -> pd.DataFrame:
-    """A per-frame table: values [seeds, frames] under runs s0.. and ids f0.."""
-    rows = [{"run": f"s{s}", "id": f"f{f}", metric: values[s, f]}
+def table(values: np.ndarray, metric="abs_rel", scenes=1) -> pd.DataFrame:
+    """A per-frame table: values [seeds, frames] under runs s0.. and ids <scene>/f.. (frames dealt
+    to `scenes` scenes in turn)."""
+    rows = [{"run": f"s{s}", "id": f"scene{f % scenes}/f{f}", metric: values[s, f]}
             for s, f in itertools.product(range(values.shape[0]), range(values.shape[1]))]
     return pd.DataFrame(rows)
 
@@ -27,54 +31,82 @@ def test_paired_differences_match_seeds_and_frames_and_skip_undefined():
     a = np.array([[1.0, 2.0, np.nan], [3.0, 4.0, 5.0]])
     b = np.array([[1.5, 2.0, 9.0], [3.0, 5.0, 6.0]])
     before, after = table(a), table(b)
-    after = after[~((after.run == "s1") & (after.id == "f0"))]  # a frame one row lacks for one seed -> NaN
+    after = after[~((after.run == "s1") & (after.id == "scene0/f0"))]  # one frame missing for one seed
     diff = paired_differences(before, after.sample(frac=1, random_state=0), "abs_rel")  # order must not matter
-    # f0 is undefined for s1 in `after`, f2 for s0 in `before`: only f1 is defined everywhere.
-    np.testing.assert_allclose(diff, [[0.0], [1.0]])
+    np.testing.assert_allclose(diff.to_numpy(), [[0.0], [1.0]])  # only f1 is defined everywhere
 
 
-def test_bootstrap_interval_agrees_with_a_plain_loop():
-    rng = np.random.default_rng(3)
-    diff = rng.normal(0.02, 0.05, (3, 40))
-    low, high = bootstrap_interval(diff, resamples=500, seed=7)
-    # The same resampling written as the definition: pick seeds, pick frames, average.
-    draw = np.random.default_rng(7)
-    seeds = draw.integers(0, 3, size=(500, 3))
-    frames = draw.integers(0, 40, size=(500, 40))
-    means = [diff[np.ix_(seeds[i], frames[i])].mean() for i in range(500)]
-    assert (low, high) == pytest.approx(tuple(np.percentile(means, [2.5, 97.5])), abs=1e-12)
+@pytest.mark.parametrize("df, expected", [(1, 12.706), (2, 4.303), (11, 2.201), (40, 2.021), (1000, 1.962)])
+def test_t_quantiles(df, expected):
+    assert t_quantile_975(df) == pytest.approx(expected, abs=2e-3)
 
 
-@pytest.mark.parametrize("low, high, direction, expected", [
-    (-0.3, -0.1, -1, "reproduced"), (0.1, 0.3, -1, "contradicted"), (0.1, 0.3, +1, "reproduced"),
-    (-0.3, -0.1, +1, "contradicted"), (-0.1, 0.2, -1, "inconclusive"), (-0.1, 0.2, +1, "inconclusive"),
+def test_the_interval_is_a_t_interval_over_seeds():
+    per_seed = np.array([0.01, 0.03, 0.02])
+    low, high = run_level_interval(per_seed)
+    half = 4.303 * np.std(per_seed, ddof=1) / math.sqrt(3)  # by hand: df = 2
+    assert (low, high) == pytest.approx((0.02 - half, 0.02 + half))
+    assert run_level_interval(np.array([0.5])) == (-math.inf, math.inf)  # one seed: no spread to measure
+
+
+@pytest.mark.parametrize("low, high, direction, paper, expected", [
+    (-0.3, -0.1, -1, None, "reproduced"), (0.1, 0.3, -1, None, "contradicted"), (0.1, 0.3, +1, None, "reproduced"),
+    (-0.3, -0.1, +1, None, "contradicted"), (-0.1, 0.2, -1, None, "inconclusive"),
+    (-0.1, 0.2, -1, -0.15, "smaller than the paper's"), (-0.1, 0.2, -1, -0.05, "inconclusive"),
+    (-0.1, 0.2, +1, 0.3, "smaller than the paper's"), (-0.3, -0.1, -1, -0.5, "reproduced"),
 ])
-def test_verdict_rule(low, high, direction, expected):
-    assert verdict(low, high, direction) == expected
+def test_four_way_verdict_rule(low, high, direction, paper, expected):
+    assert verdict(low, high, direction, paper) == expected
 
 
-def test_clear_effects_and_noise_get_the_right_verdicts():
+def test_correlated_frames_do_not_narrow_the_interval():
+    """Frames that only repeat a seed's value add no information: the interval is the seeds'."""
+    per_seed = np.array([-0.02, 0.01, 0.04])
+    base = np.full((3, 60), 0.2)
+    after = table(base + per_seed[:, None])
+    result = compare(table(base), after, Claim("x", "x", "abs_rel", ("a", "b"), -1, (0.2, 0.1)))
+    low, high = run_level_interval(per_seed)
+    assert (result["ci_low"], result["ci_high"]) == pytest.approx((low, high))
+    assert result["detectable_effect"] == pytest.approx((high - low) / 2)
+
+
+def test_clear_effects_noise_and_effects_smaller_than_the_papers():
     rng = np.random.default_rng(0)
     base = rng.uniform(0.1, 0.3, (3, 60))
     better = table(base - 0.05 + rng.normal(0, 0.01, base.shape))
-    noise = table(base + rng.normal(0, 0.01, base.shape))
-    assert compare(table(base), better, "abs_rel", -1)["verdict"] == "reproduced"
-    assert compare(table(base), better, "abs_rel", +1)["verdict"] == "contradicted"
-    same = compare(table(base), noise, "abs_rel", -1)
-    assert same["verdict"] == "inconclusive" and same["ci_low"] < 0 < same["ci_high"]
-    assert same["seeds"] == 3 and same["frames"] == 60
+    noise = table(base + rng.normal(0, 0.001, base.shape))
+    paper_halves = Claim("f", "t", "abs_rel", ("a", "b"), -1, (0.2, 0.1))  # the paper: -50 %
+    assert compare(table(base), better, paper_halves)["verdict"] == "reproduced"
+    assert compare(table(base), better, Claim("f", "t", "abs_rel", ("a", "b"), +1))["verdict"] == "contradicted"
+    small = compare(table(base), noise, paper_halves)
+    assert small["ci_low"] < 0 < small["ci_high"] and small["verdict"] == "smaller than the paper's"
+    assert small["paper_effect"] == pytest.approx(-0.5) and small["seeds"] == 3 and small["frames"] == 60
+    assert compare(table(base), noise, Claim("f", "t", "abs_rel", ("a", "b"), -1))["verdict"] == "inconclusive"
+
+
+def test_per_scene_differences():
+    base = np.zeros((2, 6))
+    after = base + np.array([0.1, 0.3] * 3)  # scene0 frames +0.1, scene1 frames +0.3
+    result = compare(table(base, scenes=2), table(after, scenes=2), Claim("x", "x", "abs_rel", ("a", "b"), -1))
+    assert result["per_scene"] == pytest.approx({"scene0": 0.1, "scene1": 0.3})
 
 
 def test_claims_need_both_rows_and_report_undefined_metrics():
-    rows = {"alpha": table(np.ones((2, 5)), "bg_error"), "lvw": table(np.full((2, 5), np.nan), "bg_error")}
-    claims = [Claim("c", "LVW raises BGerror", "bg_error", ("alpha", "lvw"), +1),
+    rows = {"alpha": table(np.ones((2, 5)), "bg_ratio"), "lvw": table(np.full((2, 5), np.nan), "bg_ratio")}
+    claims = [Claim("c", "LVW raises the background error", "bg_ratio", ("alpha", "lvw"), +1),
               Claim("b", "L_corr lowers AbsRel", "abs_rel", ("alpha", "corr"), -1)]
     (only,) = evaluate_claims(rows, claims)
-    assert only["claim"] == "(c) LVW raises BGerror" and only["verdict"] == "inconclusive"
-    assert only["delta_mean"] is None and "no frame" in only["note"]
+    assert only["verdict"] == "inconclusive" and only["delta_mean"] is None and "no frame" in only["note"]
+
+
+def test_background_claims_are_judged_on_bg_ratio_and_every_claim_has_the_papers_effect():
+    assert {c.metric for c in CLAIMS if "background" in c.text} == {"bg_ratio"}
+    assert all(c.paper_effect is not None for c in CLAIMS)
+    full_absrel = next(c for c in CLAIMS if c.key == "f" and c.metric == "abs_rel")
+    assert full_absrel.paper_effect == pytest.approx(-0.2217, abs=1e-4)  # 0.203 -> 0.158
 
 
 def test_a_prior_without_seeds_is_compared_with_every_seed():
     prior = table(np.array([[0.2, 0.3, 0.4]])).assign(run="average_scene")
     network = table(np.array([[0.1, 0.2, 0.3], [0.15, 0.25, 0.35]]))
-    np.testing.assert_allclose(paired_differences(prior, network, "abs_rel"), [[-0.1] * 3, [-0.05] * 3])
+    np.testing.assert_allclose(paired_differences(prior, network, "abs_rel").to_numpy(), [[-0.1] * 3, [-0.05] * 3])

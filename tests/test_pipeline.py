@@ -5,6 +5,7 @@ import json
 import yaml
 
 from conftest import make_project, run_cmd
+from uwdepth.evaluation.claims import VERDICTS
 
 
 def test_dvc_pipeline_end_to_end(tmp_path):
@@ -21,9 +22,10 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     assert set(rows) == {"start", *params["ablations"]} and {"bg_error", "bg_ratio"} <= set(rows["full"])
     assert len(list((work / "reports" / "metrics" / "claims").iterdir())) == 10
     claims = json.loads((work / "reports" / "claims.json").read_text())
-    assert {c["verdict"] for c in claims} <= {"reproduced", "contradicted", "inconclusive"} and len(claims) == 10
-    assert set(claims[0]) >= {"claim", "metric", "rows", "delta_mean", "ci_low", "ci_high", "verdict"}
-    assert "## The paper's claims, measured" in table
+    assert {c["verdict"] for c in claims} <= set(VERDICTS) and len(claims) == 10
+    assert set(claims[0]) >= {"claim", "metric", "rows", "delta_mean", "ci_low", "ci_high", "verdict", "paper_effect",
+                              "detectable_effect", "per_scene"}
+    assert "## The paper's claims, measured" in table and "## Smoothness's share of the training loss" in table
     for figure in ("qualitative", "lvw", "homomorphic", "ulap_scatter", "background_masks", "frame_gap",
                    "training_curves"):
         assert (work / "reports" / "figures" / f"{figure}.png").stat().st_size > 1000

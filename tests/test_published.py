@@ -3,76 +3,13 @@ package) save in their published layout, uwdepth loads those files and gives the
 a full-width model trained here loads into Monodepth2's own networks."""
 
 import sys
-import types
 
 import pytest
 import torch
-from torch import nn
 
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models.nets import DepthNet, PoseNet
-
-
-def torchvision_stand_in() -> types.ModuleType:
-    """The few pieces of torchvision.models Monodepth2's encoders use: torchvision's ResNet layout
-    (conv1, bn1, relu, maxpool, layer1-4 of BasicBlocks, avgpool, fc), written out here because the
-    torchvision wheels do not load with this torch."""
-
-    class BasicBlock(nn.Module):
-        expansion = 1
-
-        def __init__(self, inplanes, planes, stride=1, downsample=None):
-            super().__init__()
-            self.conv1 = nn.Conv2d(inplanes, planes, 3, stride, 1, bias=False)
-            self.bn1 = nn.BatchNorm2d(planes)
-            self.relu = nn.ReLU(inplace=True)
-            self.conv2 = nn.Conv2d(planes, planes, 3, 1, 1, bias=False)
-            self.bn2 = nn.BatchNorm2d(planes)
-            self.downsample = downsample
-
-        def forward(self, x):
-            identity = x if self.downsample is None else self.downsample(x)
-            out = self.relu(self.bn1(self.conv1(x)))
-            return self.relu(self.bn2(self.conv2(out)) + identity)
-
-    class Bottleneck(nn.Module):  # named by Monodepth2's ResNet-50 branch, never built here
-        expansion = 4
-
-    class ResNet(nn.Module):
-        def __init__(self, block, layers, num_classes=1000):
-            super().__init__()
-            self.inplanes = 64
-            self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
-            self.bn1 = nn.BatchNorm2d(64)
-            self.relu = nn.ReLU(inplace=True)
-            self.maxpool = nn.MaxPool2d(3, 2, 1)
-            self.layer1 = self._make_layer(block, 64, layers[0])
-            self.layer2 = self._make_layer(block, 128, layers[1], stride=2)
-            self.layer3 = self._make_layer(block, 256, layers[2], stride=2)
-            self.layer4 = self._make_layer(block, 512, layers[3], stride=2)
-            self.avgpool = nn.AdaptiveAvgPool2d(1)
-            self.fc = nn.Linear(512 * block.expansion, num_classes)
-
-        def _make_layer(self, block, planes, blocks, stride=1):
-            downsample = None
-            if stride != 1 or self.inplanes != planes * block.expansion:
-                downsample = nn.Sequential(nn.Conv2d(self.inplanes, planes * block.expansion, 1, stride, bias=False),
-                                           nn.BatchNorm2d(planes * block.expansion))
-            layers = [block(self.inplanes, planes, stride, downsample)]
-            self.inplanes = planes * block.expansion
-            layers += [block(self.inplanes, planes) for _ in range(1, blocks)]
-            return nn.Sequential(*layers)
-
-    resnet = types.ModuleType("torchvision.models.resnet")
-    resnet.BasicBlock, resnet.Bottleneck, resnet.ResNet, resnet.model_urls = BasicBlock, Bottleneck, ResNet, {}
-    models = types.ModuleType("torchvision.models")
-    models.resnet, models.ResNet = resnet, ResNet
-    models.resnet18 = lambda pretrained=False: ResNet(BasicBlock, [2, 2, 2, 2])
-    models.resnet34 = lambda pretrained=False: ResNet(BasicBlock, [3, 4, 6, 3])
-    models.resnet50 = models.resnet101 = models.resnet152 = None
-    vision = types.ModuleType("torchvision")
-    vision.models = models
-    return vision
+from uwdepth.tools.bench.monodepth2 import torchvision_stand_in
 
 
 @pytest.fixture

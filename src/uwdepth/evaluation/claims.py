@@ -1,52 +1,96 @@
-"""A verdict for each of the paper's claims: the measured difference and its paired bootstrap interval.
+"""A verdict for each of the paper's claims: the measured difference, a run-level interval, and the
+paper's own effect beside it.
 
-Every claim compares two rows of Table I on one metric. Their difference is paired twice over:
-by seed (seed s of both rows shares the pretrained start, the batch order and the augmentation
-draws) and by test frame. The 95 % interval comes from a bootstrap that resamples seeds and
-frames with replacement; a claim is *reproduced* when the interval excludes 0 in the paper's
-direction, *contradicted* when it excludes 0 in the other direction, and *inconclusive* otherwise.
+Every claim compares two rows of Table I on one metric. The unit of replication is the training
+run: seed s of both rows shares the in-air start, the batch order and every augmentation draw, so
+the pair (row A seed s, row B seed s) is one paired observation, and the consecutive test frames
+of a scene are not independent of each other. Each seed's difference is the mean over test frames
+of (second row - first row); the 95 % interval is a t interval over those per-seed differences
+with seeds - 1 degrees of freedom.
+
+Four verdicts, in this order:
+
+- *reproduced*: the interval excludes 0 on the paper's side;
+- *contradicted*: it excludes 0 on the other side;
+- *smaller than the paper's*: it contains 0 but excludes the paper's own effect (its Table I
+  change, relative, applied to the first row's mean here): an effect that large would have shown;
+- *inconclusive*: otherwise.
+
+Claims about the background are judged on bg_ratio (mean background disparity over the median
+disparity of pixels with ground truth), not on BGerror: BGerror is a mean disparity and moves
+with a monocular network's arbitrary global scale.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-VERDICTS = ("reproduced", "contradicted", "inconclusive")
+VERDICTS = ("reproduced", "contradicted", "smaller than the paper's", "inconclusive")
+
+# Two-sided 95 % quantiles of Student's t by degrees of freedom (larger df: Cornish-Fisher below).
+T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
+         10: 2.228, 12: 2.179, 15: 2.131, 20: 2.086, 30: 2.042}
+
+
+def t_quantile_975(df: int) -> float:
+    """The 0.975 quantile of Student's t with df degrees of freedom (to 3 decimals)."""
+    if df in T_975:
+        return T_975[df]
+    if df < 30:
+        below = max(k for k in T_975 if k < df)
+        above = min(k for k in T_975 if k > df)
+        w = (1 / below - 1 / df) / (1 / below - 1 / above)  # interpolate in 1/df, where t is nearly linear
+        return T_975[below] + w * (T_975[above] - T_975[below])
+    z = 1.959964
+    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
 
 
 @dataclass(frozen=True)
 class Claim:
-    """``rows[1]`` against ``rows[0]`` on ``metric``; direction -1 means the paper says it goes down."""
+    """``rows[1]`` against ``rows[0]`` on ``metric``; direction -1 means the paper says it goes down.
+    paper: the metric's two values in the paper's Table I (first row, second row), when it gives them."""
 
     key: str
     text: str
     metric: str
     rows: tuple[str, str]
     direction: int
+    paper: tuple[float, float] | None = None
+
+    @property
+    def paper_effect(self) -> float | None:
+        """The paper's change, relative to its first row: (second - first) / first."""
+        return None if self.paper is None else (self.paper[1] - self.paper[0]) / self.paper[0]
 
 
+# Table I's values (REFERENCE.md). Background claims use the paper's BGerror change as the effect
+# to compare bg_ratio's relative change with.
 CLAIMS = (
-    Claim("a", "alpha 0.1 beats 0.15 in AbsRel", "abs_rel", ("baseline", "alpha"), -1),
-    Claim("a", "alpha 0.1 beats 0.15 in RMSE", "rmse", ("baseline", "alpha"), -1),
-    Claim("b", "L_corr lowers AbsRel", "abs_rel", ("alpha", "corr"), -1),
-    Claim("c", "LVW lowers AbsRel", "abs_rel", ("alpha", "lvw"), -1),
-    Claim("c", "LVW raises BGerror", "bg_error", ("alpha", "lvw"), +1),
-    Claim("d", "homomorphic augmentation lowers AbsRel", "abs_rel", ("alpha", "aug"), -1),
-    Claim("e", "L_corr + LVW lowers BGerror against LVW alone", "bg_error", ("lvw", "corr_lvw"), -1),
-    Claim("f", "the full method beats the baseline in AbsRel", "abs_rel", ("baseline", "full"), -1),
-    Claim("f", "the full method beats the baseline in RMSE", "rmse", ("baseline", "full"), -1),
-    Claim("f", "the full method beats the baseline in BGerror", "bg_error", ("baseline", "full"), -1),
+    Claim("a", "alpha 0.1 beats 0.15 in AbsRel", "abs_rel", ("baseline", "alpha"), -1, (0.203, 0.186)),
+    Claim("a", "alpha 0.1 beats 0.15 in RMSE", "rmse", ("baseline", "alpha"), -1, (1.546, 1.295)),
+    Claim("b", "L_corr lowers AbsRel", "abs_rel", ("alpha", "corr"), -1, (0.186, 0.162)),
+    Claim("c", "LVW lowers AbsRel", "abs_rel", ("alpha", "lvw"), -1, (0.186, 0.158)),
+    Claim("c", "LVW raises the background's depth error (bg_ratio)", "bg_ratio", ("alpha", "lvw"), +1,
+          (1.396, 1.795)),
+    Claim("d", "homomorphic augmentation lowers AbsRel", "abs_rel", ("alpha", "aug"), -1, (0.186, 0.180)),
+    Claim("e", "L_corr + LVW lowers the background error against LVW alone (bg_ratio)", "bg_ratio",
+          ("lvw", "corr_lvw"), -1, (1.795, 0.790)),
+    Claim("f", "the full method beats the baseline in AbsRel", "abs_rel", ("baseline", "full"), -1, (0.203, 0.158)),
+    Claim("f", "the full method beats the baseline in RMSE", "rmse", ("baseline", "full"), -1, (1.546, 0.581)),
+    Claim("f", "the full method beats the baseline on the background (bg_ratio)", "bg_ratio", ("baseline", "full"),
+          -1, (1.381, 0.783)),
 )
 
 
-def paired_differences(before: pd.DataFrame, after: pd.DataFrame, metric: str) -> np.ndarray:
+def paired_differences(before: pd.DataFrame, after: pd.DataFrame, metric: str) -> pd.DataFrame:
     """after - before per (seed, frame), over the seeds and frames both rows have and where the
-    metric is defined in both (BGerror needs background). Frames are the table's ``id`` column,
-    seeds its ``run`` column; a row with a single run (a prior, which has no seed) is compared with
-    every seed of the other. Returns [seeds, frames] (possibly empty)."""
+    metric is defined in both (BGerror and bg_ratio need background). Frames are the table's ``id``
+    column (``<scene>/<frame>``), seeds its ``run`` column; a row with a single run (a prior, which
+    has no seed) is compared with every seed of the other. Returns [seeds, frames] (possibly empty)."""
     a = before.pivot_table(index="run", columns="id", values=metric, aggfunc="first")
     b = after.pivot_table(index="run", columns="id", values=metric, aggfunc="first")
     if len(a) == 1 and a.index[0] not in b.index:
@@ -55,53 +99,67 @@ def paired_differences(before: pd.DataFrame, after: pd.DataFrame, metric: str) -
         b = pd.DataFrame(np.repeat(b.to_numpy(), len(a), axis=0), index=a.index, columns=b.columns)
     seeds = a.index.intersection(b.index)
     frames = a.columns.intersection(b.columns)
-    a, b = a.loc[seeds, frames].to_numpy(float), b.loc[seeds, frames].to_numpy(float)
-    defined = np.isfinite(a).all(0) & np.isfinite(b).all(0)
-    return (b - a)[:, defined]
+    a, b = a.loc[seeds, frames].astype(float), b.loc[seeds, frames].astype(float)
+    defined = np.isfinite(a.to_numpy()).all(0) & np.isfinite(b.to_numpy()).all(0)
+    return (b - a).loc[:, defined]
 
 
-def bootstrap_interval(differences: np.ndarray, resamples: int = 4000, level: float = 0.95,
-                       seed: int = 0) -> tuple[float, float]:
-    """Percentile interval of the mean difference, resampling seeds and frames independently with
-    replacement. differences: [seeds, frames]. Returns (low, high)."""
-    rng = np.random.default_rng(seed)
-    n_seeds, n_frames = differences.shape
-    seed_picks = rng.integers(0, n_seeds, size=(resamples, n_seeds))
-    frame_picks = rng.integers(0, n_frames, size=(resamples, n_frames))
-    # Mean over a resample = mean over its seeds of the frame-resampled per-seed means.
-    per_seed = np.stack([differences[:, picks].mean(1) for picks in frame_picks])  # [resamples, seeds]
-    means = np.take_along_axis(per_seed, seed_picks, axis=1).mean(1)
-    tail = (1 - level) / 2 * 100
-    low, high = np.percentile(means, [tail, 100 - tail])
-    return float(low), float(high)
+def run_level_interval(per_seed: np.ndarray, level_quantile: float | None = None) -> tuple[float, float]:
+    """95 % t interval of the mean of per-seed differences [seeds] (df = seeds - 1). With one seed
+    there is no spread to measure: the interval is unbounded."""
+    n = len(per_seed)
+    mean = float(np.mean(per_seed))
+    if n < 2:
+        return -math.inf, math.inf
+    half = (level_quantile or t_quantile_975(n - 1)) * float(np.std(per_seed, ddof=1)) / math.sqrt(n)
+    return mean - half, mean + half
 
 
-def verdict(low: float, high: float, direction: int) -> str:
-    """reproduced / contradicted when the interval excludes 0 on the paper's / the other side."""
+def verdict(low: float, high: float, direction: int, paper_absolute: float | None = None) -> str:
+    """The four-way verdict of an interval (see the module docstring); paper_absolute: the paper's
+    effect in this metric's units here, or None when the paper gives none."""
     if low > 0 or high < 0:
         return "reproduced" if (low > 0) == (direction > 0) else "contradicted"
+    if paper_absolute is not None and not low <= paper_absolute <= high:
+        return "smaller than the paper's"
     return "inconclusive"
 
 
-def compare(before: pd.DataFrame, after: pd.DataFrame, metric: str, direction: int,
-            resamples: int = 4000) -> dict:
-    """delta_mean, ci_low, ci_high, verdict and the counts behind them for one pair of rows."""
-    diff = paired_differences(before, after, metric)
+def _scene(frame_id: str) -> str:
+    return frame_id.split("/")[0]
+
+
+def compare(before: pd.DataFrame, after: pd.DataFrame, claim: Claim) -> dict:
+    """The claim's measured difference, run-level interval, per-scene differences, the smallest effect
+    the run could detect (the interval's half-width) and its verdict."""
+    diff = paired_differences(before, after, claim.metric)
     if diff.size == 0:
         return {"delta_mean": None, "ci_low": None, "ci_high": None, "verdict": "inconclusive",
-                "seeds": int(diff.shape[0]), "frames": 0, "note": f"no frame where both rows define {metric}"}
-    low, high = bootstrap_interval(diff, resamples)
-    return {"delta_mean": float(diff.mean()), "ci_low": low, "ci_high": high, "verdict": verdict(low, high, direction),
+                "seeds": int(diff.shape[0]), "frames": 0, "per_scene": {}, "detectable_effect": None,
+                "paper_effect": claim.paper_effect, "note": f"no frame where both rows define {claim.metric}"}
+    per_seed = diff.mean(axis=1).to_numpy()
+    low, high = run_level_interval(per_seed)
+    reference = float(before.loc[before["id"].isin(diff.columns), claim.metric].astype(float).mean())
+    paper_absolute = None if claim.paper_effect is None else claim.paper_effect * reference
+    per_scene = diff.T.groupby(_scene).mean().T.mean(axis=0)  # mean over the scene's frames, then seeds
+    finite = math.isfinite(low) and math.isfinite(high)
+    return {"delta_mean": float(per_seed.mean()), "delta_relative": float(per_seed.mean()) / reference if reference else None,
+            "ci_low": low if finite else None, "ci_high": high if finite else None,
+            "interval": f"95 % t over {len(per_seed)} seeds (df {len(per_seed) - 1})",
+            "verdict": verdict(low, high, claim.direction, paper_absolute),
+            "per_seed": [float(x) for x in per_seed], "per_scene": {k: float(v) for k, v in per_scene.items()},
+            "detectable_effect": (high - low) / 2 if finite else None,
+            "paper_effect": claim.paper_effect, "paper_effect_here": paper_absolute, "first_row_mean": reference,
             "seeds": int(diff.shape[0]), "frames": int(diff.shape[1])}
 
 
-def evaluate_claims(per_frame: dict[str, pd.DataFrame], claims=CLAIMS, resamples: int = 4000) -> list[dict]:
+def evaluate_claims(per_frame: dict[str, pd.DataFrame], claims=CLAIMS) -> list[dict]:
     """Every claim whose two rows were evaluated. per_frame: row name -> its per-frame table."""
     out = []
     for claim in claims:
         if not all(r in per_frame for r in claim.rows):
             continue
-        result = compare(per_frame[claim.rows[0]], per_frame[claim.rows[1]], claim.metric, claim.direction, resamples)
+        result = compare(per_frame[claim.rows[0]], per_frame[claim.rows[1]], claim)
         out.append({"claim": f"({claim.key}) {claim.text}", "metric": claim.metric, "rows": list(claim.rows),
                     "paper_direction": "lower" if claim.direction < 0 else "higher", **result})
     return out

@@ -140,19 +140,54 @@ def _frame_gap_and_lvw(scenes: list, settings: FigureSettings, folder: Path, siz
                               + ", ".join(f"gap {g}: {u:.3f} vs {a:.3f}" for g, u, a in
                                           zip(gaps["gaps"], gaps["underwater"], gaps["in_air"])) + ".")}
     frame = frame_gap.most_background_frame(scene)
-    tgt, err, _ = frame_gap.true_geometry_reprojection(scene, frame, frame + 1, settings.alpha)
-    tgt, err = resize_to(tgt, size), resize_to(err.astype(np.float32), size)
+    full_tgt, full_err, _ = frame_gap.true_geometry_reprojection(scene, frame, frame + 1, settings.alpha)
+    tgt, err = resize_to(full_tgt, size), resize_to(full_err.astype(np.float32), size)
     lvw = settings.lvw
     kernel = lvw_kernel_at(lvw.kernel, resolution_scale(settings.reference_width, tgt.shape[1]))
-    weight = local_variation_weight(torch.from_numpy(tgt).permute(2, 0, 1)[None], kernel, lvw.normalize)[0, 0].numpy()
+    weight = _lvw_map(tgt, kernel, lvw.normalize)
+    paper_size = (round(full_tgt.shape[0] * settings.reference_width / full_tgt.shape[1]), settings.reference_width)
+    paper_weight = _lvw_map(resize_to(full_tgt, paper_size), lvw.kernel, lvw.normalize)
+    paper_err = resize_to(full_err.astype(np.float32), paper_size)
     figure_panels([("scene", tgt, None), ("reprojection error", err, "magma"),
                    (f"LVW {kernel}x{kernel} (normalised)", weight, "gray"), ("weighted error", err * weight, "magma")],
                   folder / "lvw.png")
     captions["lvw"] = (f"LVW on a {tgt.shape[1]}x{tgt.shape[0]} frame: its reprojection error from the next frame with "
                        f"the true geometry, the normalised local variance over {kernel}x{kernel} windows (the paper's "
                        f"{lvw.kernel}x{lvw.kernel} at {settings.reference_width} px wide, scaled) and the weighted "
-                       "error: open water is down-weighted.")
+                       "error: open water is down-weighted. "
+                       + lvw_shrinkage_text(weight, err, paper_weight, paper_err, kernel, lvw.kernel, paper_size))
     return captions
+
+
+def _lvw_map(rgb: np.ndarray, kernel: int, normalize: str) -> np.ndarray:
+    """LVW weights [H,W] of one float RGB frame [H,W,3] in [0,1]."""
+    return local_variation_weight(torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float(), kernel,
+                                  normalize)[0, 0].numpy()
+
+
+def lvw_shrinkage_text(weight: np.ndarray, err: np.ndarray, paper_weight: np.ndarray, paper_err: np.ndarray,
+                       kernel: int, paper_kernel: int, paper_size: tuple[int, int]) -> str:
+    """LVW measured on one frame at the training size and at the paper's: the mean weight and how many
+    times smaller the weighted reprojection error is than the plain one (the factor by which
+    smoothness's share of the loss grows, since smoothness is not weighted)."""
+    def shrink(w, e):
+        return float(e.mean() / max(float((w * e).mean()), 1e-12))
+
+    return (f"Measured on this frame: mean weight {weight.mean():.3f} with the {kernel}x{kernel} window at "
+            f"{weight.shape[1]}x{weight.shape[0]} (the reprojection term {shrink(weight, err):.1f}x smaller than "
+            f"unweighted), {paper_weight.mean():.3f} with {paper_kernel}x{paper_kernel} at {paper_size[1]}x{paper_size[0]} "
+            f"({shrink(paper_weight, paper_err):.1f}x).")
+
+
+def smoothness_shares(tables: dict[str, pd.DataFrame]) -> dict[str, float]:
+    """Smoothness's share of the loss, smoothness / (reprojection + smoothness), averaged over every
+    logged step of a row's seeds. tables: :func:`curve_tables`' output. Returns row -> share."""
+    if "smoothness" not in tables or "reprojection" not in tables:
+        return {}
+    both = tables["smoothness"].merge(tables["reprojection"], on=["step", "run"])
+    both = both[~both["run"].str.startswith("pretrain/")]
+    both["share"] = both["smoothness"] / (both["smoothness"] + both["reprojection"])
+    return {row: float(group["share"].mean()) for row, group in both.groupby(both["run"].str.split("/").str[0])}
 
 
 CURVE_TERMS = ("loss", "reprojection", "smoothness")  # the curves reports/curves overlays

@@ -167,18 +167,51 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _signed(value, digits: int = 4) -> str:
+    return "" if value is None else f"{value:+.{digits}f}"
+
+
 def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
-    """The verdict table: each claim's rows, measured difference, 95 % interval and verdict."""
+    """The verdict table: each claim's rows, the paper's effect, the measured difference with its
+    run-level interval and the smallest effect the run could detect, per-scene differences, verdict."""
     lines = ["## The paper's claims, measured", "",
-             "Difference = second row minus first, mean over seeds and test frames; 95 % interval from a bootstrap "
-             "paired over seeds and frames. *reproduced*: the interval excludes 0 in the paper's direction; "
-             "*contradicted*: it excludes 0 in the other direction; *inconclusive*: it contains 0.", "",
-             "| claim | metric | rows | paper says | difference | 95 % interval | verdict |", "|---|---|---|---|---|---|---|"]
+             "Difference = second row minus first: per seed, the mean over test frames; then the mean over seeds. "
+             "95 % interval: a t interval over the seeds (the training run is the unit; test frames of a scene "
+             "are consecutive and not independent). Detectable = the interval's half-width, the smallest effect "
+             "this run could tell from 0. Paper = its Table I change relative to the first row, and that change "
+             "applied to this run's first row. *reproduced*: the interval excludes 0 on the paper's side; "
+             "*contradicted*: on the other side; *smaller than the paper's*: it contains 0 but not the paper's "
+             "effect; *inconclusive*: otherwise. Background claims are judged on bg_ratio: BGerror, a mean "
+             "disparity, moves with a network's arbitrary global scale, so it stays in the tables but decides "
+             "no verdict.", "",
+             "| claim | rows | paper | difference | 95 % interval | detectable | per scene | verdict |",
+             "|---|---|---|---|---|---|---|---|"]
     for c in [*claims, *checks]:
         interval = (f"[{c['ci_low']:+.4f}, {c['ci_high']:+.4f}]" if c["ci_low"] is not None else c.get("note", ""))
-        delta = f"{c['delta_mean']:+.4f}" if c["delta_mean"] is not None else ""
-        lines.append(f"| {c['claim']} | {HEADERS.get(c['metric'], c['metric'])} | {c['rows'][1]} vs {c['rows'][0]} | "
-                     f"{c['paper_direction']} | {delta} | {interval} | **{c['verdict']}** |")
+        paper = ("" if c.get("paper_effect") is None else
+                 f"{100 * c['paper_effect']:+.0f} % ({_signed(c.get('paper_effect_here'))})")
+        delta = ("" if c["delta_mean"] is None else
+                 f"{c['delta_mean']:+.4f}" + (f" ({100 * c['delta_relative']:+.1f} %)" if c.get("delta_relative") else ""))
+        scenes = ", ".join(f"{_signed(v, 3)}" for v in c.get("per_scene", {}).values())
+        lines.append(f"| {c['claim']} | {c['rows'][1]} vs {c['rows'][0]} | {paper} | {delta} | {interval} | "
+                     f"{_signed(c.get('detectable_effect')).lstrip('+')} | {scenes} | **{c['verdict']}** |")
+    return "\n".join(lines) + "\n"
+
+
+def smoothness_markdown(shares: dict[str, float], lvw_rows: set[str]) -> str:
+    """Smoothness's share of each row's training loss, and how much larger it is in the LVW rows
+    (whose reprojection term is weighted while smoothness is not) than in the others."""
+    if not shares:
+        return ""
+    lines = ["", "## Smoothness's share of the training loss", "",
+             "smoothness / (reprojection + smoothness), mean over every logged step of a row's seeds.", "",
+             "| row | share |", "|---|---|"]
+    lines += [f"| {row} | {share:.2e} |" for row, share in shares.items()]
+    weighted = [v for k, v in shares.items() if k in lvw_rows]
+    plain = [v for k, v in shares.items() if k not in lvw_rows and k != "lvw_control"]
+    if weighted and plain:
+        ratio = (sum(weighted) / len(weighted)) / (sum(plain) / len(plain))
+        lines += ["", f"LVW rows (control excluded) against the others: {ratio:.1f}x the share."]
     return "\n".join(lines) + "\n"
 
 
