@@ -86,7 +86,8 @@ def measure_all(tiny: bool, paper_size: bool, previous: dict, against: str = BEF
     results["train_paper"] = measure.bench_training(PAPER_MODEL, *counted_size, paper_batch, max(2, rounds // 4))
     results["train_default"]["peak_rss_mb"] = measure.peak_rss_per_side("default", *size, 8)
     results["levers"] = measure.bench_levers(*size, 8, rounds, compile_loss=not tiny)
-    results["monodepth2"] = measure.bench_monodepth2(*size, 8, max(2, rounds // 2))
+    # Monodepth2's decoder needs at least 64x96 (its deepest features are reflection-padded), tiny or not.
+    results["monodepth2"] = measure.bench_monodepth2(64, 96, 8, max(2, rounds // 2))
     if not tiny:
         try:
             results["against_commit"] = measure.bench_against_commit(against)
