@@ -97,8 +97,8 @@ def _lever_rows(levers: dict | None, processes: dict | None) -> list[str]:
             lines.append(f"| {name} | {lever['seconds']:.3f} vs {levers['step']['seconds']:.3f} | "
                          f"{lever['speedup']:.2f}x | {lever['loss_diff']:.1e} | {verdict} |")
     if levers.get("compile_first_call_s") is not None:
-        lines.append(f"| (compiling the loss) | first call {levers['compile_first_call_s']:.0f} s with the inductor "
-                     f"cache at {levers['inductor_cache']} | | | |")
+        lines.append(f"| (compiling the loss) | first call {levers['compile_first_call_s']:.0f} s, a cold cache "
+                     f"({levers['inductor_cache']}) | | | |")
     if processes:
         cores = processes["cores"]
         lines.append(f"| three seeds as 3 processes x 1 thread vs one process x {cores} threads | "

@@ -382,7 +382,7 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
     out = {name: {"seconds": s, "speedup": seconds["step"] / s, "loss_diff": abs(losses[name] - losses["step"])}
            for name, s in seconds.items()}
     out["compile_first_call_s"] = compile_s
-    out["inductor_cache"] = os.environ.get("TORCHINDUCTOR_CACHE_DIR", "default")
+    out["inductor_cache"] = "TORCHINDUCTOR_CACHE_DIR" if "TORCHINDUCTOR_CACHE_DIR" in os.environ else "inductor's default"
     return out
 
 
