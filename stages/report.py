@@ -73,7 +73,8 @@ def main(argv=None):
         out.write_text(REPORTS / "ablation.csv", frame.to_csv(index=False, float_format="%.5g"))
         captions = make_figures(figure_settings(params), {**evals, **extra}, figures)
         lvw_rows = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and not loss.lvw.mean_one}
-        shares = report.smoothness_markdown(smoothness_shares(curve_data), lvw_rows)
+        controls = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and loss.lvw.mean_one}
+        shares = report.smoothness_markdown(smoothness_shares(curve_data), lvw_rows, controls)
         out.write_text(REPORTS / "ablation.md", report.ablation_document(frame, len(params.train.seeds), claims, checks,
                                                                          captions, uwnet.get("skipped")) + shares)
     counts = {v: sum(c["verdict"] == v for c in claims) for v in verdicts.VERDICTS}

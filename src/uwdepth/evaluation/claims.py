@@ -139,7 +139,8 @@ def compare(before: pd.DataFrame, after: pd.DataFrame, claim: Claim) -> dict:
                 "paper_effect": claim.paper_effect, "note": f"no frame where both rows define {claim.metric}"}
     per_seed = diff.mean(axis=1).to_numpy()
     low, high = run_level_interval(per_seed)
-    reference = float(before.loc[before["id"].isin(diff.columns), claim.metric].astype(float).mean())
+    compared = before["id"].isin(diff.columns) & (before["run"].isin(diff.index) | (before["run"].nunique() == 1))
+    reference = float(before.loc[compared, claim.metric].astype(float).mean())
     paper_absolute = None if claim.paper_effect is None else claim.paper_effect * reference
     per_scene = diff.T.groupby(_scene).mean().T.mean(axis=0)  # mean over the scene's frames, then seeds
     finite = math.isfinite(low) and math.isfinite(high)
@@ -148,7 +149,7 @@ def compare(before: pd.DataFrame, after: pd.DataFrame, claim: Claim) -> dict:
             "interval": f"95 % t over {len(per_seed)} seeds (df {len(per_seed) - 1})",
             "verdict": verdict(low, high, claim.direction, paper_absolute),
             "per_seed": [float(x) for x in per_seed], "per_scene": {k: float(v) for k, v in per_scene.items()},
-            "detectable_effect": (high - low) / 2 if finite else None,
+            "detectable_effect": (high - low) / 2 if finite else None,  # the smallest observed one excluding 0
             "paper_effect": claim.paper_effect, "paper_effect_here": paper_absolute, "first_row_mean": reference,
             "seeds": int(diff.shape[0]), "frames": int(diff.shape[1])}
 

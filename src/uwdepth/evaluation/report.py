@@ -130,7 +130,7 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
     switch_head = "| method | " + " | ".join(SWITCHES) + " | alpha | "
     head = switch_head + " | ".join(HEADERS[k] for k in COLUMNS) + " |"
     rule = "|" + "---|" * (2 + len(SWITCHES) + len(COLUMNS))
-    spread = " +- std over seeds" if n_seeds > 1 else " (one seed: no spread)"
+    spread = " +- sample std (ddof 1) over seeds" if n_seeds > 1 else " (one seed: no spread)"
     lines = ["## This run", "", f"Test split of this data; mean over {n_seeds} seed(s){spread}. Best "
              "self-supervised mean per column in bold. bg_ratio is the scale-free background measure: mean background disparity over "
              "the median disparity of the pixels with ground truth (lower: open water predicted farther). "
@@ -177,9 +177,10 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
     lines = ["## The paper's claims, measured", "",
              "Difference = second row minus first: per seed, the mean over test frames; then the mean over seeds. "
              "95 % interval: a t interval over the seeds (the training run is the unit; test frames of a scene "
-             "are consecutive and not independent). Detectable = the interval's half-width, the smallest effect "
-             "this run could tell from 0. Paper = its Table I change relative to the first row, and that change "
-             "applied to this run's first row. *reproduced*: the interval excludes 0 on the paper's side; "
+             "are consecutive and not independent). Detectable = the interval's half-width: the smallest observed "
+             "difference that would have excluded 0 (a true effect of that size shows about half the time). Paper = "
+             "its Table I change relative to the first row, and that change applied to this run's first row; for the "
+             "bg_ratio claims the paper's BGerror change, the only background figure it gives. *reproduced*: the interval excludes 0 on the paper's side; "
              "*contradicted*: on the other side; *smaller than the paper's*: it contains 0 but not the paper's "
              "effect; *inconclusive*: otherwise. Background claims are judged on bg_ratio: BGerror, a mean "
              "disparity, moves with a network's arbitrary global scale, so it stays in the tables but decides "
@@ -198,9 +199,10 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
     return "\n".join(lines) + "\n"
 
 
-def smoothness_markdown(shares: dict[str, float], lvw_rows: set[str]) -> str:
+def smoothness_markdown(shares: dict[str, float], lvw_rows: set[str], controls: set[str] = frozenset()) -> str:
     """Smoothness's share of each row's training loss, and how much larger it is in the LVW rows
-    (whose reprojection term is weighted while smoothness is not) than in the others."""
+    (whose reprojection term is weighted while smoothness is not) than in the others; controls:
+    rows left out of both sides of that ratio."""
     if not shares:
         return ""
     lines = ["", "## Smoothness's share of the training loss", "",
@@ -208,7 +210,7 @@ def smoothness_markdown(shares: dict[str, float], lvw_rows: set[str]) -> str:
              "| row | share |", "|---|---|"]
     lines += [f"| {row} | {share:.2e} |" for row, share in shares.items()]
     weighted = [v for k, v in shares.items() if k in lvw_rows]
-    plain = [v for k, v in shares.items() if k not in lvw_rows and k != "lvw_control"]
+    plain = [v for k, v in shares.items() if k not in lvw_rows and k not in controls]
     if weighted and plain:
         ratio = (sum(weighted) / len(weighted)) / (sum(plain) / len(plain))
         lines += ["", f"LVW rows (control excluded) against the others: {ratio:.1f}x the share."]

@@ -408,28 +408,25 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
     from uwdepth.tools.bench.monodepth2 import monodepth2_imports, monodepth2_step
 
     batch = _synthetic_batch(batch_size, height, width)
+    model = ModelConfig(width=1.0, pose_width=1.0)
+    loss = LossConfig(alpha=0.15, automask=True)  # Monodepth2's: 0.85 SSIM + 0.15 L1, automasking
     try:
-        context = monodepth2_imports()
-        trainer = context.__enter__()
+        with monodepth2_imports() as trainer:
+            original = monodepth2_step(trainer, batch["inputs"], batch["K"])
+            nets = build_networks(model)
+            params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+
+            def ours() -> float:
+                out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
+                                      torch.Generator().manual_seed(1))
+                out["loss"].backward()
+                for p in params:
+                    p.grad = None
+                return float(out["loss"].detach())
+
+            seconds = _alternate({"monodepth2": original, "uwdepth": ours}, rounds)
     except ImportError as err:
         return {"note": f"the monodepth2 package is not installed ({err})"}
-    try:
-        original = monodepth2_step(trainer, batch["inputs"], batch["K"])
-        model = ModelConfig(width=1.0, pose_width=1.0)
-        nets = build_networks(model)
-        params = list(nets.depth.parameters()) + list(nets.pose.parameters())
-        loss = LossConfig(alpha=0.15, automask=True)  # Monodepth2's: 0.85 SSIM + 0.15 L1, automasking
-
-        def ours() -> float:
-            out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1), torch.Generator().manual_seed(1))
-            out["loss"].backward()
-            for p in params:
-                p.grad = None
-            return float(out["loss"])
-
-        seconds = _alternate({"monodepth2": original, "uwdepth": ours}, rounds)
-    finally:
-        context.__exit__(None, None, None)
     return {"height": height, "width": width, "batch": batch_size,
             "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
             "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"]}

@@ -97,7 +97,7 @@ def stand_in_modules() -> dict[str, types.ModuleType]:
 def monodepth2_imports() -> Iterator[types.ModuleType]:
     """Import Monodepth2's ``trainer`` over the stand-ins; sys.modules is restored on exit.
     Raises ImportError when the package is not installed."""
-    added = {**stand_in_modules()}
+    added = stand_in_modules()
     saved = {name: sys.modules.get(name) for name in [*added, *MONODEPTH2_MODULES]}
     try:
         sys.modules.update(added)
