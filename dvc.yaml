@@ -10,6 +10,7 @@ stages:
       - src/uwdepth/data/image_size.py
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
@@ -41,6 +42,7 @@ stages:
       - src/uwdepth/data/image_size.py
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
@@ -67,6 +69,7 @@ stages:
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/codebase.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/device.py
       - src/uwdepth/visualize.py
@@ -75,6 +78,8 @@ stages:
       - src/uwdepth/data/cache.py
       - src/uwdepth/data/layout.py
       - src/uwdepth/data/physics.py
+      - src/uwdepth/evaluation/__init__.py
+      - src/uwdepth/evaluation/metrics.py
       - src/uwdepth/method
       - src/uwdepth/models
       - data/cache
@@ -90,6 +95,7 @@ stages:
       - train.log_every
       - train.device
       - train.init_from
+      - train.validate
       - loss.smoothness
       - loss.automask
       - augment.color_jitter
@@ -113,6 +119,7 @@ stages:
         - src/uwdepth/textfiles.py
         - src/uwdepth/checksum.py
         - src/uwdepth/codebase.py
+        - src/uwdepth/composition.py
         - src/uwdepth/config.py
         - src/uwdepth/device.py
         - src/uwdepth/visualize.py
@@ -121,6 +128,8 @@ stages:
         - src/uwdepth/data/cache.py
         - src/uwdepth/data/layout.py
         - src/uwdepth/data/physics.py
+        - src/uwdepth/evaluation/__init__.py
+        - src/uwdepth/evaluation/metrics.py
         - src/uwdepth/method
         - src/uwdepth/models
         - data/cache
@@ -147,6 +156,7 @@ stages:
       - src/uwdepth/data/image_size.py
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/device.py
       - src/uwdepth/stats.py
@@ -178,6 +188,7 @@ stages:
       - src/uwdepth/data/image_size.py
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/device.py
       - src/uwdepth/stats.py
@@ -212,6 +223,7 @@ stages:
         - src/uwdepth/data/image_size.py
         - src/uwdepth/textfiles.py
         - src/uwdepth/checksum.py
+        - src/uwdepth/composition.py
         - src/uwdepth/config.py
         - src/uwdepth/device.py
         - src/uwdepth/stats.py
@@ -246,6 +258,7 @@ stages:
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/codebase.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
@@ -277,6 +290,7 @@ stages:
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
       - src/uwdepth/codebase.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
@@ -311,6 +325,7 @@ stages:
       - src/uwdepth/data/image_size.py
       - src/uwdepth/textfiles.py
       - src/uwdepth/checksum.py
+      - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
@@ -378,4 +393,14 @@ plots:
       x: step
       y:
         reports/curves/smoothness.tsv: smoothness
+  - validation AbsRel:              # every checkpoint, on the val split at the training size
+      template: overlay
+      x: step
+      y:
+        reports/curves/val_abs_rel.tsv: abs_rel
+  - validation loss (each row's own):
+      template: overlay
+      x: step
+      y:
+        reports/curves/val_loss.tsv: loss
   - reports/figures

@@ -46,6 +46,8 @@ model:
   pose_width: 0.25
   min_depth: 0.1
   max_depth: 100.0
+  pretrained: null
+  pose_pretrained: null
 train:
   steps: 320
   batch_size: 8
@@ -66,6 +68,8 @@ train:
   threads: null
   workers: auto
   init_from: null
+  validate: true
+  keep: last
 pretrain:
   enabled: true
   steps: 800

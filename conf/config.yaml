@@ -57,6 +57,11 @@ model:
   pose_width: ???
   min_depth: 0.1
   max_depth: 100.0
+  pretrained: null           # an ImageNet file for the depth encoder when nothing else starts it (README:
+                             # published checkpoints): torchvision's resnet18-f37072fd.pth, or HRNet's
+                             # hrnetv2_w18_imagenet_pretrained.pth for hrnet18
+  pose_pretrained: null      # torchvision's ResNet-18 file for the pose encoder (default: pretrained's,
+                             # when the depth encoder is resnet18)
 
 train:
   steps: ???
@@ -78,6 +83,9 @@ train:
   threads: ???
   workers: auto              # runs (seeds) of a stage trained side by side; auto: all at once on CPU, one on GPU
   init_from: null            # a Monodepth2/DiffNet-format checkpoint folder
+  validate: true             # every checkpoint_every steps: the val split's self-supervised loss, and
+                             # AbsRel, RMSE and a1 where it has ground truth (curves val/*)
+  keep: last                 # the weights a row publishes: last | best (lowest val AbsRel, else val loss)
 
 pretrain:                    # the start every row shares, Monodepth2's recipe (alpha 0.15, no additions)
   enabled: true

@@ -11,7 +11,8 @@ from uwdepth.data.augment import cutoff_span
 from uwdepth.data.cache import Cache
 from uwdepth.device import select_device
 from uwdepth.errors import run_cli
-from uwdepth.method.runs import plan_workers, pretrained_init, train_ablation
+from uwdepth.evaluation.metrics import depth_metrics
+from uwdepth.method.runs import describe_start, plan_workers, pretrained_init, train_ablation
 from uwdepth.method.train import RunConfig
 
 
@@ -34,10 +35,12 @@ def main(argv=None):
     effective = {"width": cache.width, "reference_width": params.preprocess.reference_width,
                  "cutoff_range_nyquist": cutoff_span(hom.variant, tuple(hom.cutoff_range)),
                  "lvw_kernel": runs[0].loss.lvw.kernel}
+    start = Path("data/models/pretrain")
     summary = train_ablation(name, runs, cache, Path("data/models") / name, Path("data/checkpoints") / name,
                              Path("reports/train") / name, Path("reports/train") / f"{name}.json",
-                             pretrained_init(Path("data/models/pretrain")), extra={"effective": effective},
-                             workers=workers, threads=threads)
+                             pretrained_init(start), extra={"start": describe_start(start), "effective": effective},
+                             workers=workers, threads=threads, watch_dir=Path("reports/live") / name,
+                             val_metrics=depth_metrics)
     fps = [r["frames_per_s"] for r in summary["runs"].values()]
     print(f"train@{name}: {len(runs)} run(s), {fps} frames/s; LVW window {effective['lvw_kernel']}, "
           f"cutoffs {effective['cutoff_range_nyquist']} of Nyquist at {cache.width} px wide")

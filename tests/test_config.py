@@ -103,6 +103,8 @@ def test_the_dataclass_defaults_are_the_shipped_params():
     ({"uwnet": {"blocks": 7}}, "needs preprocess.width and height to be multiples of 128"),
     ({"data": {"folder": {"every": 0}}}, r"data.folder.every = 0 is out of range \[1, 10000\]"),
     ({"train": {"workers": "many"}}, "train.workers must be an integer or one of 'auto'"),
+    ({"model": {"encoder": "resnet18", "decoder": "diffnet"}}, "model.decoder diffnet .* needs model.encoder hrnet18"),
+    ({"train": {"keep": "first"}}, "train.keep"),
 ])
 def test_invalid_params_are_refused(override, message):
     with pytest.raises(ConfigError, match=message):
@@ -149,3 +151,27 @@ def test_cutoffs_are_fractions_of_nyquist_at_any_size():
     for h, w in ((64, 96), (480, 640), (32, 32)):
         gain = butterworth_highpass(h, w, 0.5)
         assert np.isclose(gain[0, w // 4], 0.5) and np.isclose(gain[h // 4, 0], 0.5)
+
+
+def test_hand_edits_to_params_yaml_are_named_before_an_experiment_drops_them(tmp_path, monkeypatch, capsys):
+    import shutil
+
+    from uwdepth.composition import differing_keys, hand_edits
+
+    assert differing_keys({"a": {"b": 1, "c": 2}, "d": 3}, {"a": {"b": 1, "c": 5}, "e": 3}) == ["a.c", "d", "e"]
+    shutil.copytree(REPO / "conf", tmp_path / "conf")
+    (tmp_path / ".dvc" / "tmp").mkdir(parents=True)
+    shutil.copy(REPO / "params.yaml", tmp_path / "params.yaml")
+    monkeypatch.chdir(tmp_path)
+    assert hand_edits() == []  # the shipped params.yaml is conf/'s composition
+    edited = yaml.safe_load((tmp_path / "params.yaml").read_text())
+    edited["train"]["steps"] = 500
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(edited, sort_keys=False))
+    assert hand_edits() == ["train.steps"] == hand_edits()  # the second answer from the cache
+    assert hand_edits(environ={"DVC_EXP_NAME": "x"}) == []  # inside dvc exp run DVC has composed it already
+    load_params(environ={"DVC_STAGE": "train@full"})
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "differs from what conf/ composes at train.steps" in err
+    assert "dvc exp run composes params.yaml again from conf/ and drops these" in err
+    load_params(environ={})
+    assert capsys.readouterr().err == ""

@@ -46,8 +46,11 @@ def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
     """The README's command for the paper on FLSea (on a tiny FLSea-layout folder) and for own
     footage (on a rendered video), run as written through `dvc exp run`, with only the sizes made
     tiny."""
+    from test_diffnet import _diffnet_folder
+
     video, camera, _ = render_dive(tmp_path)
-    paths = {"/data/FLSea-VI": str(flsea_root), "/dives/dive.mp4": str(video), "/dives/camera.yaml": str(camera)}
+    paths = {"/data/FLSea-VI": str(flsea_root), "/dives/dive.mp4": str(video), "/dives/camera.yaml": str(camera),
+             "/weights/diffnet_640x192": str(_diffnet_folder(tmp_path / "diffnet_640x192"))}
     command = readme_command(label)
     for placeholder, path in paths.items():
         command = [arg.replace(placeholder, path) for arg in command]
@@ -58,6 +61,8 @@ def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
     data = json.loads((work / "reports" / "data.json").read_text())
     if label == "(a)":
         assert params["data"]["source"] == "flsea" and params["model"]["encoder"] == "hrnet18"
+        start = json.loads((work / "reports" / "train" / "full.json").read_text())["start"]
+        assert start["from"].endswith("diffnet_640x192")
         assert json.loads((work / "reports" / "metrics" / "rows" / "full.json").read_text())["abs_rel"] > 0
     else:
         assert params["data"]["source"] == "folder" and data["frame_step"]["dive"]["chosen"] > 1

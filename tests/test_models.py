@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from uwdepth.models import DepthNet, HRNetEncoder, PoseNet, ResnetEncoder, count_parameters, disp_to_depth
+from uwdepth.models.hrnet import final_pyramid
 
 ENCODERS = ("resnet18", "resnet34", "hrnet18")
 DECODERS = ("monodepth2", "diffnet")
@@ -27,7 +28,11 @@ def _seed():
     torch.manual_seed(0)
 
 
-@pytest.mark.parametrize("encoder,decoder", list(itertools.product(ENCODERS, DECODERS)))
+# DiffNet's decoder takes HRNet's feature lists only; Monodepth2's takes any encoder's pyramid.
+PAIRS = [(e, d) for e, d in itertools.product(ENCODERS, DECODERS) if d != "diffnet" or e == "hrnet18"]
+
+
+@pytest.mark.parametrize("encoder,decoder", PAIRS)
 def test_depthnet_shapes_range_and_gradients(encoder, decoder):
     net = DepthNet(encoder, decoder, width=0.25)
     img = torch.rand(2, 3, SMALL_H, SMALL_W)
@@ -47,10 +52,25 @@ def test_depthnet_shapes_range_and_gradients(encoder, decoder):
     assert all(torch.isfinite(p.grad).all() for p in net.parameters())
 
 
+def test_the_diffnet_decoder_refuses_a_resnet_encoder_in_one_line():
+    with pytest.raises(ValueError, match="use encoder hrnet18"):
+        DepthNet("resnet18", "diffnet")
+
+
+def test_hrnet_hands_over_diffnets_feature_lists():
+    hrnet = HRNetEncoder(width=0.25)
+    features = hrnet(torch.rand(1, 3, SMALL_H, SMALL_W))
+    stem, b18, b36, b72, _ = hrnet.num_ch_enc
+    assert [len(f) for f in features[1:4]] == [4, 3, 2]
+    assert [f.shape[1] for f in features[1]] == [stem, b18, b18, b18]
+    assert [f.shape[1] for f in features[2]] == [b36] * 3 and [f.shape[1] for f in features[3]] == [b72] * 2
+    assert all(f.shape[-2:] == (SMALL_H // 4, SMALL_W // 4) for f in features[1])
+
+
 def test_encoder_feature_strides_and_channels():
     img = torch.rand(1, 3, SMALL_H, SMALL_W)
     for encoder in (ResnetEncoder(18, width=0.25), HRNetEncoder(width=0.25)):
-        features = encoder(img)
+        features = final_pyramid(encoder(img))
         assert len(features) == 5
         for level, (feat, channels) in enumerate(zip(features, encoder.num_ch_enc)):
             stride = 2 ** (level + 1)
@@ -63,7 +83,7 @@ def test_encoder_channel_layouts_at_width_one():
 
 
 def test_subset_of_scales():
-    net = DepthNet("resnet18", "diffnet", width=0.25, scales=(0, 2))
+    net = DepthNet("hrnet18", "diffnet", width=0.25, scales=(0, 2))
     outputs = net(torch.rand(1, 3, SMALL_H, SMALL_W))
     assert set(outputs) == {("disp", 0), ("disp", 2)}
 

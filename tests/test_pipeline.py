@@ -37,6 +37,12 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     loss = next(v for k, v in plots.items() if "loss" in k)
     runs = {point["run"] for point in loss[0]["content"]["data"]["values"]}
     assert {"pretrain/in_air", "full/s0"} <= runs and len(runs) >= 3  # rows and seeds overlaid in one plot
+    val = next(v for k, v in plots.items() if "validation AbsRel" in k)
+    assert {point["run"] for point in val[0]["content"]["data"]["values"]} >= {"full/s0", "baseline/s0"}
+    assert not (work / "reports" / "live").exists()  # the curves mirrored while training are gone once published
+    summary = json.loads((work / "reports" / "train" / "full.json").read_text())
+    assert summary["start"]["from"].startswith("in-air twin") and summary["runs"]["s0"]["kept"]["rule"] == "last"
+    assert summary["runs"]["s0"]["val"]["abs_rel"] > 0
 
     assert "Data and pipelines are up to date" in run_cmd(["dvc", "repro"], work)
     run_cmd(["git", "add", "-A"], work)

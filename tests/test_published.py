@@ -105,7 +105,7 @@ def test_a_foreign_folder_is_refused_clearly(tmp_path):
 
     torch.save({"something": torch.zeros(1), "height": 64, "width": 96}, tmp_path / "encoder.pth")
     torch.save({"x": torch.zeros(1)}, tmp_path / "depth.pth")
-    with pytest.raises(UwdepthError, match="nor a published Monodepth2 one"):
+    with pytest.raises(UwdepthError, match="nor a published Monodepth2 or DiffNet one"):
         ckpt.read_model_info(tmp_path)
 
 
@@ -145,5 +145,5 @@ def test_uwdepth_export_takes_a_published_folder_and_a_failed_export_leaves_noth
         cli.main(["export", "--model", str(folder), "--out", str(tmp_path / "bad"), "--height", "50"])
     assert not (tmp_path / "bad").exists() and not list(tmp_path.glob(".tmp-*"))
     assert cli.main(["export", "--model", str(folder), "--out", str(tmp_path / "export")]) == 0
-    assert json.loads((tmp_path / "export" / "model.json").read_text())["published"] is True
+    assert json.loads((tmp_path / "export" / "model.json").read_text())["published"] == "monodepth2"
     assert {"depth.pt2", "depth.onnx", "export.json"} <= {p.name for p in (tmp_path / "export").iterdir()}

@@ -11,3 +11,5 @@ data:
 eval:
   test_frames: 30
   bg_scenes: []
+pretrain:                    # own footage has no in-air twin: the rows start from random weights unless
+  enabled: false             # train.init_from (a published folder) or model.pretrained names a start

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from uwdepth.composition import hand_edit_warning, hand_edits
 from uwdepth.errors import ConfigError
 from uwdepth.textfiles import load_yaml
 
@@ -125,6 +126,8 @@ class ModelConfig:
     pose_width: float = _bounded(0.25, 0.05, 2.0)
     min_depth: float = _bounded(0.1, 1e-4, 1e4)
     max_depth: float = _bounded(100.0, 1e-3, 1e5)
+    pretrained: str | None = None  # the depth encoder's ImageNet file (torchvision ResNet-18/34, HRNet-W18)
+    pose_pretrained: str | None = None  # the pose encoder's (torchvision ResNet-18); default: pretrained's for resnet18
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,8 @@ class TrainConfig:
     threads: int | None = _bounded(None, 1, 1024)
     workers: int | Literal["auto"] = _bounded("auto", 1, 64)  # a stage's runs (seeds) trained side by side
     init_from: str | None = None
+    validate: bool = True  # the val split's loss (and Eigen's errors where it has ground truth) every checkpoint
+    keep: Literal["last", "best"] = "last"  # which weights a row publishes: the last, or the best on val
 
 
 @dataclass(frozen=True)
@@ -455,6 +460,9 @@ def _check_consistency(params: Params) -> None:
                           f"multiples of {step}, got {params.preprocess.width}x{params.preprocess.height}")
     if params.model.min_depth >= params.model.max_depth:
         raise ConfigError("params.yaml: model.min_depth must be smaller than model.max_depth")
+    if params.model.decoder == "diffnet" and params.model.encoder != "hrnet18":
+        raise ConfigError(f"params.yaml: model.decoder diffnet takes HRNet's feature lists and needs model.encoder "
+                          f"hrnet18, got {params.model.encoder}")
     if params.eval.min_depth >= params.eval.max_depth:
         raise ConfigError("params.yaml: eval.min_depth must be smaller than eval.max_depth")
     if not params.data.synthetic.water:
@@ -491,17 +499,29 @@ def parse_params(data: Any) -> Params:
     return params
 
 
-def load_params(path: str | Path = "params.yaml") -> Params:
+def load_params(path: str | Path = "params.yaml", environ: dict | None = None) -> Params:
     """Read and validate a params file: at most 1 MiB of UTF-8 YAML without aliases or duplicate
-    keys (:mod:`uwdepth.textfiles`), every problem one ConfigError line."""
-    return parse_params(load_yaml(path, "params file", limit=2**20, error=ConfigError))
+    keys (:mod:`uwdepth.textfiles`), every problem one ConfigError line. In a stage that
+    `dvc repro` runs (DVC_STAGE set), keys edited by hand in params.yaml, which the next
+    `dvc exp run` would drop, are named in one warning line (:mod:`uwdepth.composition`)."""
+    params = parse_params(load_yaml(path, "params file", limit=2**20, error=ConfigError))
+    if "DVC_STAGE" in (os.environ if environ is None else environ):
+        warn_hand_edits(Path(path), environ)
+    return params
+
+
+def warn_hand_edits(path: Path, environ: dict | None = None) -> None:
+    line = hand_edit_warning(hand_edits(path, path.parent / "conf", environ))
+    if line:
+        print(line, file=sys.stderr)
 
 
 def main(argv=None) -> int:
     """`python -m uwdepth.config [params.yaml]`: validate a params file, as `make repro` does
-    before DVC runs anything (one line and exit 2 when it is invalid)."""
+    before DVC runs anything (one line and exit 2 when it is invalid), and name hand edits."""
     path = (argv or sys.argv[1:] or ["params.yaml"])[0]
     params = load_params(path)
+    warn_hand_edits(Path(path))
     print(f"{path}: valid; rows {', '.join(params.ablations)}")
     return 0
 

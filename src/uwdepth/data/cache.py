@@ -8,6 +8,8 @@ Layout of a cache folder::
     <split>/scene.npy        int16 [N]        index into manifest["scenes"]
     train/twin.npy           uint8 [N,H,W,3]  in-air twin (when the data has one)
     train/homomorphic.npy    uint8 [V,N,H,W,3] pre-filtered copies, cutoffs in the manifest
+    val/depth.npy            float32 [N,H,W]  ground truth in metres, 0 = none (when every val frame has
+                                              it): the validation pass's metric; test depth stays out
 
 The whole folder is written beside its target and renamed into place, and every
 file's shape and SHA-256 are checked when the cache is opened, so a killed
@@ -31,10 +33,17 @@ from uwdepth.data.physics import ulap_prior
 from uwdepth.errors import UwdepthError
 
 MANIFEST = "manifest.json"
+VALIDATED_SPLIT = "val"  # the only split whose ground truth training may see
 
 
 def _resize(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
     return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def _resize_depth(depth: np.ndarray, width: int, height: int) -> np.ndarray:
+    """depth: [H,W] metres, 0 = none. Nearest neighbour, so that no pixel mixes ground truth with
+    its absence or depths across an edge."""
+    return cv2.resize(depth.astype(np.float32), (width, height), interpolation=cv2.INTER_NEAREST)
 
 
 def build_cache(scenes: list[layout.Scene], splits: dict[str, list[str]], out_dir: Path, width: int, height: int,
@@ -64,12 +73,17 @@ def build_cache(scenes: list[layout.Scene], splits: dict[str, list[str]], out_di
         with_twin = split == "train" and all(frames[i][0].twin_root is not None for i in ids)
         twin = (np.lib.format.open_memmap(folder / "twin.npy", "w+", np.uint8, (n, height, width, 3))
                 if with_twin else None)
+        with_depth = split == VALIDATED_SPLIT and all(frames[i][1].depth is not None for i in ids)
+        depth = (np.lib.format.open_memmap(folder / "depth.npy", "w+", np.float32, (n, height, width))
+                 if with_depth else None)
         for k, fid in enumerate(tqdm(ids, desc=f"preprocess {split}", unit="frame", mininterval=2,
                                      disable=not progress)):
             scene, frame = frames[fid]
             image = layout.read_rgb(frame.image)
             if frame.depth is not None:
-                layout.read_depth(frame.depth, image.shape[:2])  # refuse bad ground truth here, once
+                gt = layout.read_depth(frame.depth, image.shape[:2])  # refuse bad ground truth here, once
+                if depth is not None:
+                    depth[k] = _resize_depth(gt, width, height)
             small = _resize(image, width, height)
             rgb[k] = small
             prior[k] = ulap_prior(small.astype(np.float32) / 255.0, channel_axis=-1)
@@ -80,9 +94,10 @@ def build_cache(scenes: list[layout.Scene], splits: dict[str, list[str]], out_di
         prior.flush()
         del rgb, prior
         np.save(folder / "scene.npy", scene_index)
-        if twin is not None:
-            twin.flush()
-            del twin
+        for array in (twin, depth):
+            if array is not None:
+                array.flush()
+        del twin, depth
         manifest["splits"][split] = {"ids": ids, "twin": with_twin}
         if split == "train" and homomorphic.variants:
             _write_homomorphic(folder, homomorphic, rng, manifest, progress)
@@ -120,6 +135,7 @@ class SplitCache:
     scene: np.ndarray  # [N] int16
     twin: np.ndarray | None
     homomorphic: np.ndarray | None  # [V,N,H,W,3] uint8
+    depth: np.ndarray | None = None  # [N,H,W] float32 metres, 0 = none (the val split only)
 
 
 class Cache:
@@ -167,7 +183,7 @@ class Cache:
 
         return SplitCache(ids=self.manifest["splits"][split]["ids"], frames=load("frames.npy"),
                           prior=load("prior.npy"), scene=load("scene.npy"), twin=load("twin.npy"),
-                          homomorphic=load("homomorphic.npy"))
+                          homomorphic=load("homomorphic.npy"), depth=load("depth.npy"))
 
     def K(self, scene: str | int) -> np.ndarray:
         """Intrinsics [3,3] of a scene at the cache's resolution."""

@@ -190,25 +190,29 @@ def smoothness_shares(tables: dict[str, pd.DataFrame]) -> dict[str, float]:
     return {row: float(group["share"].mean()) for row, group in both.groupby(both["run"].str.split("/").str[0])}
 
 
-CURVE_TERMS = ("loss", "reprojection", "smoothness")  # the curves reports/curves overlays
+# The curves reports/curves overlays: table name -> the DVCLive curve it gathers (its column is the
+# curve's last name). The validation pass's AbsRel is logged only where the val split has ground truth.
+CURVE_TERMS = {"loss": "loss", "reprojection": "reprojection", "smoothness": "smoothness",
+               "val_abs_rel": "val/abs_rel", "val_loss": "val/loss"}
 
 
 def curve_tables(rows: tuple[str, ...], seeds: tuple[int, ...], curves_root: Path = Path("reports/train")
                  ) -> dict[str, pd.DataFrame]:
-    """Every run's DVCLive curve of each term in CURVE_TERMS in one long table (step, run, value),
-    so that `dvc plots show` overlays the rows and seeds in one plot per term. Runs: the shared
-    start's phases and every row's seeds ("full/s0")."""
+    """Every run's DVCLive curve of each term in CURVE_TERMS in one long table per term (step, run,
+    value), so that `dvc plots show` overlays the rows and seeds in one plot per term; a term no
+    run logged is an empty table. Runs: the shared start's phases and every row's seeds ("full/s0")."""
     runs = ["pretrain/in_air", "pretrain/underwater", *(f"{row}/s{seed}" for row in rows for seed in seeds)]
     tables = {}
-    for term in CURVE_TERMS:
-        parts = []
+    for name, curve in CURVE_TERMS.items():
+        column, parts = curve.rsplit("/", 1)[-1], []
         for run in runs:
-            tsv = Path(curves_root) / run / "plots" / "metrics" / f"{term}.tsv"
+            tsv = Path(curves_root) / run / "plots" / "metrics" / f"{curve}.tsv"
             if tsv.exists():
-                part = pd.read_csv(tsv, sep="\t")[["step", term]]
-                parts.append(part.assign(run=run)[["step", "run", term]])
-        if parts:
-            tables[term] = pd.concat(parts, ignore_index=True)
+                part = pd.read_csv(tsv, sep="\t")[["step", column]]
+                parts.append(part.assign(run=run)[["step", "run", column]])
+        # Header only when no run logged it (no val ground truth): the plot is empty, not missing.
+        tables[name] = (pd.concat(parts, ignore_index=True) if parts
+                        else pd.DataFrame({"step": [], "run": [], column: []}))
     return tables
 
 

@@ -62,44 +62,58 @@ class Schedule:
 def resumable_loop(step_fn: Callable[[int], dict], schedule: Schedule, checkpoint: Checkpoint,
                    snapshot: Callable[[], dict], restore: Callable[[dict], None],
                    log: Callable[[int, dict], None] | None = None, on_start: Callable[[int], None] | None = None,
-                   progress: bool = True) -> dict:
+                   progress: bool = True, validate: Callable[[int], dict] | None = None) -> dict:
     """Run step_fn from the checkpoint's step (or 0) to schedule.steps.
 
-    log(step, terms + frames_per_s) every schedule.log_every steps and at the last; on_start(step)
-    once, with the step training starts from. Returns the summary: steps, resumed_from, seconds,
-    mean frames/s and the last logged terms ("final")."""
+    log(step, terms + frames_per_s) every schedule.log_every steps and at the last; validate(step)
+    at every checkpoint and the last step, before the checkpoint is written, its scores logged as
+    "val/<name>"; on_start(step) once, with the step training starts from. Returns the summary:
+    steps, resumed_from, seconds (validation included), mean frames/s of the training steps, the
+    last logged terms ("final") and the last validation scores ("val")."""
     from tqdm import tqdm
 
-    start, terms = 0, {}
+    start, terms, val = 0, {}, {}
     state = checkpoint.load()
     if state is not None:
         restore(state)
-        start, terms = int(state["step"]), dict(state.get("terms", {}))
+        start, terms, val = int(state["step"]), dict(state.get("terms", {})), dict(state.get("val", {}))
     if on_start is not None:
         on_start(start)
-    window_start, window_frames, run_start = time.perf_counter(), 0, time.perf_counter()
+    window_start, window_frames, run_start, val_seconds = time.perf_counter(), 0, time.perf_counter(), 0.0
     bar = tqdm(range(start, schedule.steps), initial=start, total=schedule.steps, desc=schedule.desc, unit="step",
                mininterval=2, disable=not progress)
     for step in bar:
         out = step_fn(step)
         window_frames += schedule.frames
         done = step + 1
+        logged = {}
         if done % schedule.log_every == 0 or done == schedule.steps:
             elapsed = time.perf_counter() - window_start
             fps = window_frames / elapsed if elapsed > 0 else float("nan")
-            window_start, window_frames = time.perf_counter(), 0
             terms = {k: float(v) for k, v in out.items()}
-            if log is not None:
-                log(done, {**terms, "frames_per_s": fps})
+            logged = {**terms, "frames_per_s": fps}
             bar.set_postfix(loss=f"{terms.get('loss', next(iter(terms.values()))):.4f}", fps=f"{fps:.1f}")
+        at_checkpoint = done % schedule.checkpoint_every == 0 or done == schedule.steps
+        if validate is not None and at_checkpoint:
+            began = time.perf_counter()
+            val = {k: float(v) for k, v in validate(done).items()}
+            val_seconds += time.perf_counter() - began
+            logged.update({f"val/{k}": v for k, v in val.items()})
+        if logged:
+            if log is not None:
+                log(done, logged)
+            if "frames_per_s" in logged:  # the next window starts after this step's logging and validation
+                window_start, window_frames = time.perf_counter(), 0
         if done % schedule.checkpoint_every == 0 and done < schedule.steps:
-            checkpoint.save(done, terms, snapshot())
+            checkpoint.save(done, terms, {**snapshot(), "val": val})
     bar.close()
     seconds = time.perf_counter() - run_start
     if schedule.steps > start:
-        checkpoint.save(schedule.steps, terms, snapshot())
+        checkpoint.save(schedule.steps, terms, {**snapshot(), "val": val})
     frames = (schedule.steps - start) * schedule.frames
-    mean_fps = frames / seconds if frames and seconds > 0 else float("nan")
+    train_seconds = seconds - val_seconds
+    mean_fps = frames / train_seconds if frames and train_seconds > 0 else float("nan")
     return {"steps": schedule.steps, "resumed_from": start, "seconds": round(seconds, 1),
+            "validation_seconds": round(val_seconds, 1),
             "frames_per_s": round(mean_fps, 2) if math.isfinite(mean_fps) else None,
-            "final": {k: round(v, 6) for k, v in terms.items()}}
+            "final": {k: round(v, 6) for k, v in terms.items()}, "val": {k: round(v, 6) for k, v in val.items()}}

@@ -2,7 +2,9 @@
 
 A run's curves are logged into its working folder (beside its checkpoint), so a run resumed
 after a kill continues them from the checkpoint's step; the stage publishes them together
-with the weights and the summary once every seed has finished.
+with the weights and the summary once every seed has finished. While it trains, each run's
+curves are also mirrored, file by file and atomically, into a watch folder (reports/live/<stage>/
+for the pipeline), so that ``dvc plots show reports/live`` draws them as they grow.
 """
 
 from __future__ import annotations
@@ -16,11 +18,13 @@ import re
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
 
 from uwdepth.atomic import atomic_write_text, stage_outputs
+from uwdepth.checksum import sha256_of
 from uwdepth.data.cache import Cache
 from uwdepth.method.train import RunConfig, train
 from uwdepth.visualize import preview_strip
@@ -33,11 +37,13 @@ class TrainingLog:
     """train()'s on_start and log callbacks: every loss term, the lr and frames/s to DVCLive,
     and a few depth previews of one validation frame.
 
-    folder: the run's DVCLive folder in its working area, continued when training resumes.
+    folder: the run's DVCLive folder in its working area, continued when training resumes;
+    watch: where its curves are mirrored after every log (None: nowhere).
     """
 
-    def __init__(self, folder: Path, run: RunConfig, cache: Cache) -> None:
+    def __init__(self, folder: Path, run: RunConfig, cache: Cache, watch: Path | None = None) -> None:
         self.folder = Path(folder)
+        self.watch = None if watch is None else Path(watch)
         self.live = None
         split = cache.split("val" if cache.has("val") else "train")
         self.frame = np.array(split.frames[len(split.ids) // 2])  # a writable copy of the memory map
@@ -55,6 +61,9 @@ class TrainingLog:
         else:
             truncate_curves(self.folder, step)
         self.live = Live(str(self.folder), dvcyaml=None, save_dvc_exp=False, resume=step > 0, report=None)
+        if self.watch is not None:
+            shutil.rmtree(self.watch, ignore_errors=True)
+            self.mirror()
 
     def __call__(self, step: int, metrics: dict, depth_net) -> None:
         live = self.live
@@ -64,6 +73,18 @@ class TrainingLog:
         if step % self.preview_every == 0 or step == self.steps:
             live.log_image(f"depth_step{step:06d}.png", preview_strip(self.frame, preview_disparity(depth_net, self.frame)))
         live.next_step()
+        self.mirror()
+
+    def mirror(self) -> None:
+        """Copy the curves (TSV files) to the watch folder, each replaced whole: a reader never sees
+        half a file."""
+        if self.watch is None:
+            return
+        metrics = self.folder / "plots" / "metrics"
+        for tsv in metrics.rglob("*.tsv") if metrics.is_dir() else ():
+            target = self.watch / tsv.relative_to(metrics)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(target, tsv.read_text())
 
     def end(self) -> None:
         if self.live is not None:
@@ -101,11 +122,14 @@ def truncate_curves(folder: Path, step: int) -> None:
 
 
 def train_logged(run: RunConfig, cache: Cache, weights_dir: Path, work_dir: Path, curves_dir: Path,
-                 init_from: Path | None, progress: bool = True) -> dict:
-    """One run: train with checkpoints and curves in work_dir, then copy the curves to curves_dir."""
-    log = TrainingLog(work_dir / "live", run, cache)
+                 init_from: Path | None, progress: bool = True, watch: Path | None = None,
+                 val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None) -> dict:
+    """One run: train with checkpoints and curves in work_dir (mirrored to watch while it trains),
+    then copy the curves to curves_dir. val_metrics: Eigen's errors for the validation pass."""
+    log = TrainingLog(work_dir / "live", run, cache, watch)
     try:
-        summary = train(run, cache, weights_dir, work_dir, init_from, log=log, on_start=log.start, progress=progress)
+        summary = train(run, cache, weights_dir, work_dir, init_from, log=log, on_start=log.start, progress=progress,
+                        val_metrics=val_metrics)
     finally:
         log.end()
     shutil.copytree(work_dir / "live", curves_dir, dirs_exist_ok=True)
@@ -128,20 +152,24 @@ def plan_workers(runs: int, workers: int | str = "auto", threads: int | None = N
 
 def _train_job(job: tuple) -> dict:
     """One run in a worker process (threads are set by the pool's initializer)."""
-    run, cache_root, weights_dir, work_dir, curves_dir, init_from, progress = job
-    return train_logged(run, Cache(cache_root, verify=False), weights_dir, work_dir, curves_dir, init_from, progress)
+    run, cache_root, weights_dir, work_dir, curves_dir, init_from, progress, watch, val_metrics = job
+    return train_logged(run, Cache(cache_root, verify=False), weights_dir, work_dir, curves_dir, init_from, progress,
+                        watch, val_metrics)
 
 
 def train_ablation(name: str, runs: list[RunConfig], cache: Cache, models_dir: Path, checkpoints_dir: Path,
                    live_dir: Path, summary_path: Path, init_from: Path | None, extra: dict | None = None,
-                   workers: int = 1, threads: int | None = None) -> dict:
+                   workers: int = 1, threads: int | None = None, watch_dir: Path | None = None,
+                   val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None) -> dict:
     """Train one ablation for every seed, `workers` runs at a time with `threads` each. Publishes,
     all at once when every seed is done: weights to models_dir/s<seed>, curves to live_dir/s<seed>,
-    the summary (plus ``extra``) to summary_path."""
+    the summary (plus ``extra``) to summary_path. While they train, the curves are mirrored to
+    watch_dir/s<seed>, which is removed once the stage has published."""
     with stage_outputs() as out:
         models, curves = out.dir(models_dir), out.dir(live_dir)
         jobs = [(run, cache.root, models / f"s{run.seed}", checkpoints_dir / f"s{run.seed}", curves / f"s{run.seed}",
-                 init_from, k == 0) for k, run in enumerate(runs)]
+                 init_from, k == 0, None if watch_dir is None else Path(watch_dir) / f"s{run.seed}", val_metrics)
+                for k, run in enumerate(runs)]
         if workers > 1:
             context = multiprocessing.get_context("spawn")  # no forked copies of the parent's torch threads
             with ProcessPoolExecutor(workers, mp_context=context, initializer=torch.set_num_threads,
@@ -152,7 +180,18 @@ def train_ablation(name: str, runs: list[RunConfig], cache: Cache, models_dir: P
         summary = {"ablation": name, **(extra or {}), "workers": workers, "threads_per_worker": threads,
                    "runs": {f"s{run.seed}": result for run, result in zip(runs, results)}}
         out.write_json(summary_path, summary)
+    if watch_dir is not None:
+        remove_watch(Path(watch_dir))
     return summary
+
+
+def remove_watch(folder: Path) -> None:
+    """Remove a stage's watch folder once it has published, and the folder above it once empty."""
+    shutil.rmtree(folder, ignore_errors=True)
+    try:
+        folder.parent.rmdir()
+    except OSError:
+        pass  # another stage is still training, or it was never made
 
 
 def pretrained_init(folder: Path) -> Path | None:
@@ -161,3 +200,13 @@ def pretrained_init(folder: Path) -> Path | None:
     if not info.exists():
         return None
     return folder if json.loads(info.read_text()).get("weights") else None
+
+
+def describe_start(folder: Path) -> dict:
+    """Which start a row trained from, for its summary: the pretrain folder, what it was trained
+    from (its INFO.json) and the SHA-256 of each weight file, or a random initialisation."""
+    start = pretrained_init(folder)
+    if start is None:
+        return {"from": "random initialisation"}
+    return {"folder": str(folder), "from": json.loads((folder / "INFO.json").read_text()).get("from"),
+            "sha256": {path.name: sha256_of(path) for path in sorted(folder.glob("*.pth"))}}

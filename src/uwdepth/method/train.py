@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -32,9 +33,10 @@ from uwdepth.errors import UwdepthError
 from uwdepth.method.geometry import backproject, pose_from_parameters, project
 from uwdepth.method.loop import Checkpoint, Schedule, resumable_loop
 from uwdepth.method.losses import self_supervised_loss
+from uwdepth.method.validation import KeptWeights, ValSet, validation_pass
 from uwdepth.models import DepthNet, disp_to_depth
 from uwdepth.models import checkpoint as ckpt
-from uwdepth.models.build import SCALES, Networks, build_networks, model_info
+from uwdepth.models.build import SCALES, Networks, build_networks, imagenet_start, model_info
 
 _TRAIN = TrainConfig()  # a run's defaults are the params' defaults
 
@@ -59,6 +61,8 @@ class RunConfig:
     checkpoint_every: int = _TRAIN.checkpoint_every
     log_every: int = _TRAIN.log_every
     device: str = _TRAIN.device
+    validate: bool = _TRAIN.validate
+    keep: str = _TRAIN.keep
 
     @classmethod
     def from_config(cls, train: TrainConfig, model: ModelConfig, loss: LossConfig, augment: AugmentConfig, seed: int,
@@ -70,7 +74,8 @@ class RunConfig:
         return cls(model=model, loss=loss_at_resolution(loss, scale), augment=augment,
                    frame_ids=tuple(train.frame_ids), steps=steps or train.steps, batch_size=train.batch_size,
                    lr=train.lr, lr_step=lr_step or train.lr_step, lr_gamma=train.lr_gamma, seed=seed, use_twin=use_twin,
-                   checkpoint_every=train.checkpoint_every, log_every=train.log_every, device=train.device)
+                   checkpoint_every=train.checkpoint_every, log_every=train.log_every, device=train.device,
+                   validate=train.validate, keep=train.keep)
 
     def fingerprint(self, data_id: str) -> str:
         """Identifies what a checkpoint was trained for: resuming under another config is refused."""
@@ -236,14 +241,18 @@ def _distributed() -> tuple[int, int]:
 
 def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, init_from: Path | None = None,
           log: Callable[[int, dict, DepthNet], None] | None = None, progress: bool = True,
-          networks: "Networks | None" = None, on_start: Callable[[int], None] | None = None) -> dict:
+          networks: "Networks | None" = None, on_start: Callable[[int], None] | None = None,
+          val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None) -> dict:
     """Train depth and pose networks; write published-format weights to out_dir.
 
     Resumes from checkpoint_dir/state.pt when it was written for the same run and data.
     on_start(step) is told the step training starts from (0, or the resumed checkpoint's).
-    log(step, metrics, depth_net) receives the loss terms, lr and frames/s every run.log_every steps.
+    log(step, metrics, depth_net) receives the loss terms, lr and frames/s every run.log_every steps,
+    and the validation scores ("val/<name>") every run.checkpoint_every steps when run.validate and
+    the cache has a val split; val_metrics(gt [H,W], pred [H,W]) -> Eigen's errors scores its
+    ground truth. run.keep chooses the weights written: the last, or the best on val.
     networks: train these (e.g. to inspect them afterwards) instead of fresh ones.
-    Returns a summary dict (final loss terms, frames/s, steps, resumed_from).
+    Returns a summary dict (final loss terms, last val scores, kept weights, frames/s, steps, resumed_from).
     """
     rank, world = _distributed()
     device = select_device(run.device)
@@ -258,6 +267,17 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, fingerprint, writes=rank == 0)
     autocast = device.type == "cuda"
     per_rank = max(1, run.batch_size // world)
+    main = rank == 0
+    kept = KeptWeights(run.keep)
+    validate = None
+    if run.validate and cache.has("val") and main:
+        val = val_set(cache.split("val"), {i: cache.K(i) for i in range(len(cache.scenes))}, run, device)
+
+        def validate(step: int) -> dict:
+            scores = validation_pass(nets.depth, nets.pose, val, partial(_val_loss, run=run, autocast=autocast),
+                                     partial(_to_depth, model=run.model), val_metrics)
+            kept.offer(step, scores, nets.depth, nets.pose)
+            return scores
 
     def step_fn(step: int) -> dict:
         rows = batcher.indices(step, per_rank * world, run.seed)[rank * per_rank:(rank + 1) * per_rank]
@@ -278,15 +298,49 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     def log_step(step: int, metrics: dict) -> None:
         log(step, {**metrics, "lr": opt.optimizer.param_groups[0]["lr"]}, nets.depth)
 
-    main = rank == 0
+    def snapshot() -> dict:
+        return {**opt.snapshot(), **kept.state()}
+
+    def restore(state: dict) -> None:
+        opt.restore(state)
+        kept.restore(state)
+
     summary = resumable_loop(step_fn, Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world),
-                             checkpoint, opt.snapshot, opt.restore, log_step if log is not None and main else None,
-                             on_start if main else None, progress=progress and main)
+                             checkpoint, snapshot, restore, log_step if log is not None and main else None,
+                             on_start if main else None, progress=progress and main, validate=validate)
     if main:
+        summary["kept"] = kept.apply(nets.depth, nets.pose, run.steps)
         # The first scene's camera at training resolution: what predict falls back on.
         info = model_info(run.model, cache.height, cache.width, cache.manifest["intrinsics"][cache.scenes[0]])
         ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
     return {**summary, "world_size": world, "device": str(device)}
+
+
+def val_set(split: SplitCache, Ks: dict[int, np.ndarray], run: RunConfig, device: torch.device,
+            batch_size: int = 16) -> ValSet:
+    """The val split as a validation pass reads it: every target with its neighbours in loss batches,
+    un-augmented (no flip, jitter or filter: the pass draws nothing), and every frame for Eigen's errors."""
+    plain = AugmentConfig(color_jitter=False, flip=False)
+    batches = []
+    try:
+        batcher = Batcher(split, Ks, run.frame_ids, plain)
+        for start in range(0, len(batcher), batch_size):
+            rows = np.arange(start, min(start + batch_size, len(batcher)))
+            batches.append({k: v.to(device) for k, v in batcher.batch(0, len(rows), 0, rows).items()})
+    except UwdepthError:
+        pass  # no val frame has all its neighbours: Eigen's errors only
+    frames = torch.from_numpy(np.array(split.frames)).permute(0, 3, 1, 2).float().div_(255.0)
+    return ValSet(batches, frames.to(device), None if split.depth is None else np.asarray(split.depth))
+
+
+def _val_loss(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, run: RunConfig,
+              autocast: bool) -> torch.Tensor:
+    noise = torch.Generator().manual_seed(0)  # automasking's tie-break, the same every pass
+    return training_losses(depth_net, pose_net, batch, run.loss, run.model, run.frame_ids, noise, autocast)["loss"]
+
+
+def _to_depth(disp: torch.Tensor, model: ModelConfig) -> torch.Tensor:
+    return disp_to_depth(disp, model.min_depth, model.max_depth)[1]
 
 
 @dataclass
@@ -307,6 +361,8 @@ class _Optimisation:
         nets = networks or build_networks(run.model)
         if init_from is not None:
             ckpt.load_weights(init_from, nets.depth, nets.pose)
+        elif networks is None:
+            imagenet_start(nets, run.model)  # model.pretrained: ImageNet encoders where nothing else starts them
         # channels_last: the convolutions' forward and backward run faster in oneDNN and cuDNN
         # (reports/bench.md, the levers); the weights saved are the same numbers.
         nets.depth.to(device, memory_format=torch.channels_last).train()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 import torch
@@ -24,6 +25,12 @@ MODEL_INFO = "model.json"
 STATE_FILE = "state.pt"
 # Monodepth2's defaults, for a published folder that records none.
 PUBLISHED_DEPTH_RANGE = (0.1, 100.0)
+# Files a DiffNet or monoUWNet folder holds beside the four networks.
+IGNORED = {"adam.pth": "the optimiser's state", "recon.pth": "the authors' water-type regression head",
+           "bg2r.pth": "the authors' background-to-red coefficients head"}
+# What tells the published layouts apart: a key each one's encoder.pth and depth.pth always hold.
+MONODEPTH2_KEYS = ("encoder.conv1.weight", "decoder.0.conv.conv.weight")
+DIFFNET_KEYS = ("conv1.weight", "convs.72.conv_se.weight")
 
 
 def atomic_torch_save(obj, path: Path) -> None:
@@ -52,7 +59,7 @@ def save_weights(folder: Path, depth_net: DepthNet, pose_net: PoseNet | None, in
 
 
 def _load_part(module: nn.Module, path: Path) -> None:
-    state = _load_dict(path)
+    state = load_dict(path)
     state = {k: v for k, v in state.items() if k not in EXTRA_KEYS and k not in CLASSIFIER_KEYS}
     own = module.state_dict()
     missing = sorted(set(own) - set(state))
@@ -76,7 +83,9 @@ def _load_part(module: nn.Module, path: Path) -> None:
 
 
 def load_weights(folder: Path, depth_net: DepthNet, pose_net: PoseNet | None = None) -> None:
-    """Load published-format weights into the networks (pose files only when pose_net is given)."""
+    """Load published-format weights into the networks (pose files only when pose_net is given).
+    Other .pth files in the folder (DiffNet's optimiser state, the authors' extra heads) are not
+    read; each is named in one line on stderr."""
     folder = Path(folder)
     if not folder.is_dir():
         raise UwdepthError(f"{folder}: checkpoint folder not found")
@@ -84,6 +93,10 @@ def load_weights(folder: Path, depth_net: DepthNet, pose_net: PoseNet | None = N
     for name, (net, part) in WEIGHT_FILES.items():
         if nets[net] is not None:
             _load_part(getattr(nets[net], part), folder / name)
+    for path in sorted(folder.glob("*.pth")):
+        if path.name not in WEIGHT_FILES:
+            print(f"warning: {path}: ignored, {IGNORED.get(path.name, 'not one of the depth and pose networks')}",
+                  file=sys.stderr)
 
 
 def read_model_info(folder: Path) -> dict:
@@ -136,11 +149,12 @@ def _number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _load_dict(path: Path) -> dict:
+def load_dict(path: Path, missing: str = "missing checkpoint file") -> dict:
+    """A weights file's dict, read without running its pickled code; every problem one line."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
-        raise UwdepthError(f"{path}: missing checkpoint file") from None
+        raise UwdepthError(f"{path}: {missing}") from None
     except Exception as err:  # pickle/zip errors: a corrupt or foreign file
         raise UwdepthError(f"{path}: not a loadable weights file ({type(err).__name__})") from None
     if not isinstance(state, dict):
@@ -149,24 +163,36 @@ def _load_dict(path: Path) -> dict:
 
 
 def describe_published(folder: Path) -> dict:
-    """model.json's fields for a published Monodepth2 folder (encoder.pth, depth.pth): ResNet-18 or
-    -34 from the blocks in layer3, the channel width from conv1, the training size from the
-    height/width Monodepth2 stores in encoder.pth, and its default depth range 0.1-100."""
-    encoder = _load_dict(folder / "encoder.pth")
-    conv1 = encoder.get("encoder.conv1.weight")
-    if conv1 is None or "decoder.0.conv.conv.weight" not in _load_dict(folder / "depth.pth"):
+    """model.json's fields for a published folder without one, read from its weight files.
+
+    Monodepth2 (encoder.pth with ``encoder.conv1.weight``): ResNet-18 or -34 from the blocks in
+    layer3. DiffNet (``conv1.weight``, depth.pth with ``convs.72.*``): HRNet-18 and its decoder.
+    The channel width comes from conv1, the training size from the height/width both trainers
+    store in encoder.pth, and the depth range is Monodepth2's default 0.1-100 (DiffNet's too)."""
+    encoder, decoder = load_dict(folder / "encoder.pth"), load_dict(folder / "depth.pth")
+    if all(k in d for k, d in zip(MONODEPTH2_KEYS, (encoder, decoder))):
+        kind, conv1 = "monodepth2", encoder[MONODEPTH2_KEYS[0]]
+        blocks = {int(k.split(".")[2]) for k in encoder if k.startswith("encoder.layer3.")}
+        networks = ("resnet34" if len(blocks) > 2 else "resnet18", "monodepth2")
+    elif all(k in d for k, d in zip(DIFFNET_KEYS, (encoder, decoder))):
+        kind, conv1, networks = "diffnet", encoder[DIFFNET_KEYS[0]], ("hrnet18", "diffnet")
+    else:
         raise UwdepthError(f"{folder}: neither a uwdepth model folder (no {MODEL_INFO}) nor a published Monodepth2 "
-                           "one (encoder.pth with encoder.conv1.weight, depth.pth with its decoder)")
-    blocks = {int(k.split(".")[2]) for k in encoder if k.startswith("encoder.layer3.")}
+                           f"or DiffNet one (encoder.pth with {MONODEPTH2_KEYS[0]} or {DIFFNET_KEYS[0]}, depth.pth "
+                           "with its decoder)")
     height, width = (encoder.get(k) for k in ("height", "width"))
     if height is None or width is None:
         raise UwdepthError(f"{folder / 'encoder.pth'}: no height/width of the training images")
     if not isinstance(conv1, torch.Tensor) or conv1.ndim != 4:
-        raise UwdepthError(f"{folder / 'encoder.pth'}: encoder.conv1.weight is not a 4-d weight tensor")
-    return validate_model_info({"encoder": "resnet34" if len(blocks) > 2 else "resnet18", "decoder": "monodepth2",
-            "model_width": conv1.shape[0] / 64, "pose_width": conv1.shape[0] / 64,
-            "min_depth": PUBLISHED_DEPTH_RANGE[0], "max_depth": PUBLISHED_DEPTH_RANGE[1],
-            "height": height, "width": width, "intrinsics": None, "published": True}, str(folder / "encoder.pth"))
+        raise UwdepthError(f"{folder / 'encoder.pth'}: conv1's weight is not a 4-d weight tensor")
+    pose = folder / "pose_encoder.pth"
+    pose_conv1 = load_dict(pose).get(MONODEPTH2_KEYS[0]) if pose.exists() else None
+    pose_width = pose_conv1.shape[0] / 64 if isinstance(pose_conv1, torch.Tensor) and pose_conv1.ndim == 4 else None
+    return validate_model_info({"encoder": networks[0], "decoder": networks[1], "model_width": conv1.shape[0] / 64,
+                                "pose_width": pose_width or conv1.shape[0] / 64,
+                                "min_depth": PUBLISHED_DEPTH_RANGE[0], "max_depth": PUBLISHED_DEPTH_RANGE[1],
+                                "height": height, "width": width, "intrinsics": None, "published": kind},
+                               str(folder / "encoder.pth"))
 
 
 def load_depth_model(folder: Path) -> tuple[DepthNet, dict]:

@@ -1,9 +1,9 @@
-"""Depth decoders: Monodepth2's U-Net decoder and a DiffNet-style fusion one.
+"""Depth decoders: Monodepth2's U-Net decoder and DiffNet's attention-fusion one.
 
-Both take the 5-level encoder pyramid (strides /2 .. /32, channels
-``num_ch_enc``) and return sigmoid disparities in a dict keyed
-``("disp", s)`` with shape [B,1,H/2^s,W/2^s], where H, W is the input image
-size. Scale 0 is full resolution.
+Monodepth2's takes a 5-level encoder pyramid (strides /2 .. /32, channels ``num_ch_enc``),
+DiffNet's the feature lists of HRNet (:mod:`uwdepth.models.hrnet`); both return sigmoid
+disparities in a dict keyed ``("disp", s)`` with shape [B,1,H/2^s,W/2^s], where H, W is the
+input image size. Scale 0 is full resolution.
 
 The small building blocks (:class:`Conv3x3`, :class:`ConvBlock`,
 :class:`SqueezeExcitation`, :func:`upsample`) live here and are shared by
@@ -12,7 +12,7 @@ both decoders.
 
 from __future__ import annotations
 
-from typing import Dict, Iterable, List, Sequence, Tuple, Union
+from typing import Dict, Iterable, List, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -187,69 +187,67 @@ class Monodepth2Decoder(nn.Module):
         return outputs
 
 
-class AttentionFusion(nn.Module):
-    """DiffNet fusion step: upsample deep feature, concat skips, SE, conv.
+class AttentionModule(nn.Module):
+    """DiffNet's fusion step: upsample the deeper feature, concatenate the shallower ones, weight
+    the channels (:class:`SqueezeExcitation`), then a zero-padded 3x3 conv + ReLU. Named as
+    DiffNet's ``Attention_Module`` (``ca.fc.0.weight``, ``conv_se.weight``).
 
-    forward(deep: [B,deep_channels,h,w], skips: list of [B,c_k,2h,2w])
-        -> [B,out_channels,2h,2w]
+    forward(deep: [B,deep_channels,h,w], skips: list of [B,c_k,2h,2w]) -> [B,out_channels,2h,2w]
     """
 
-    def __init__(self, deep_channels: int, skip_channels: Union[int, Sequence[int]], out_channels: int) -> None:
+    def __init__(self, deep_channels: int, skip_channels: int, out_channels: int) -> None:
         super().__init__()
-        skip_total = skip_channels if isinstance(skip_channels, int) else sum(skip_channels)
-        fused_channels = deep_channels + skip_total
-        self.attention = SqueezeExcitation(fused_channels)
-        self.conv = nn.Conv2d(fused_channels, out_channels, kernel_size=3, padding=1)
+        fused_channels = deep_channels + skip_channels
+        self.ca = SqueezeExcitation(fused_channels)
+        self.conv_se = nn.Conv2d(fused_channels, out_channels, kernel_size=3, padding=1)
         self.relu = nn.ReLU(inplace=True)
 
     def forward(self, deep: torch.Tensor, skips: Sequence[torch.Tensor]) -> torch.Tensor:
         fused = torch.cat([upsample(deep), *skips], dim=1)
-        return self.relu(self.conv(self.attention(fused)))
+        return self.relu(self.conv_se(self.ca(fused)))
 
 
 class DiffNetDecoder(nn.Module):
-    """DiffNet-style decoder built from channel-attention fusion steps.
+    """DiffNet's depth decoder (``HRDepthDecoder``), on HRNet's feature lists.
 
-    Steps (channels at width 1; ``e_i`` = ``num_ch_enc[i]``):
-        /32 -> /16: fuse(e4 up, e3)   -> 256
-        /16 -> /8 : fuse(256 up, e2)  -> 128   disparity scale 3
-        /8  -> /4 : fuse(128 up, e1)  -> 64    disparity scale 2
-        /4  -> /2 : fuse(64 up, e0)   -> 32    disparity scale 1
-        /2  -> /1 : ConvBlock(32->16), upsample, ConvBlock(16->16)
-                                       -> 16   disparity scale 0
-    DiffNet's own encoder hands over several features per resolution; ours
-    hands over one, so each step fuses exactly one skip.
+    Steps (channels at width 1; ``e_i`` = ``num_ch_enc[i]``, features as
+    :class:`~uwdepth.models.hrnet.HRNetEncoder` returns them):
+        "72": /32 up + the two /16 features (2 e3)             -> 256 @ /16
+        "36": 256 up + the three /8 features (3 e2)            -> 128 @ /8    disparity scale 3
+        "18": 128 up + the four /4 features (3 e1 + e0)        -> 64 @ /4     disparity scale 2
+        "9":  64 up + the /2 stem feature (e0)                 -> 32 @ /2     disparity scale 1
+        "up_x9_0", upsample, "up_x9_1": ConvBlocks 32 -> 16 -> 16 @ /1     disparity scale 0
+    ``convs`` is keyed as DiffNet's, and the same modules are listed again in ``decoder`` as
+    DiffNet does, so its ``depth.pth`` (which holds both names for each weight) loads strictly
+    and the files written here load in DiffNet's code. All four disparity convolutions exist
+    whatever ``scales`` asks for; forward returns the requested ones.
 
-    Args and forward contract: as :class:`Monodepth2Decoder`.
+    forward(features) -> {("disp", s): [B,1,H/2^s,W/2^s] in (0,1)} for s in ``scales``.
     """
 
     def __init__(self, num_ch_enc: Sequence[int], scales: Iterable[int] = range(4), width: float = 1.0) -> None:
         super().__init__()
         self.num_ch_enc, self.scales, self.num_ch_dec = decoder_layout(num_ch_enc, scales, width)
         enc, dec = self.num_ch_enc, self.num_ch_dec
-
-        # fusions[k] produces the feature at stride 2^(4-k), i.e. /16, /8, /4, /2.
-        self.fusions = nn.ModuleList(
-            [
-                AttentionFusion(enc[4], enc[3], dec[4]),
-                AttentionFusion(dec[4], enc[2], dec[3]),
-                AttentionFusion(dec[3], enc[1], dec[2]),
-                AttentionFusion(dec[2], enc[0], dec[1]),
-            ]
-        )
-        self.full_res_pre = ConvBlock(dec[1], dec[0])
-        self.full_res_post = ConvBlock(dec[0], dec[0])
-        self.disp_convs = nn.ModuleDict({str(s): Conv3x3(dec[s], 1) for s in self.scales})
+        self.convs = nn.ModuleDict()
+        self.convs["up_x9_0"] = ConvBlock(dec[1], dec[0])
+        self.convs["up_x9_1"] = ConvBlock(dec[0], dec[0])
+        self.convs["72"] = AttentionModule(enc[4], 2 * enc[3], dec[4])
+        self.convs["36"] = AttentionModule(dec[4], 3 * enc[2], dec[3])
+        self.convs["18"] = AttentionModule(dec[3], 3 * enc[1] + enc[0], dec[2])
+        self.convs["9"] = AttentionModule(dec[2], enc[0], dec[1])
+        for s in range(4):
+            self.convs[f"dispConvScale{s}"] = Conv3x3(dec[s], 1)
+        self.decoder = nn.ModuleList(list(self.convs.values()))
         self.sigmoid = nn.Sigmoid()
 
-    def forward(self, features: Sequence[torch.Tensor]) -> DispDict:
-        check_features(features, self.num_ch_enc)
-        # decoded[s] is the decoder feature at stride 2^s.
-        decoded: Dict[int, torch.Tensor] = {}
-        x = features[4]
-        for step, fusion in enumerate(self.fusions):
-            skip_level = 3 - step
-            x = fusion(x, [features[skip_level]])
-            decoded[skip_level + 1] = x
-        decoded[0] = self.full_res_post(upsample(self.full_res_pre(x)))
-        return {("disp", s): self.sigmoid(self.disp_convs[str(s)](decoded[s])) for s in self.scales}
+    def forward(self, features: Sequence) -> DispDict:
+        if len(features) != 5 or not all(isinstance(features[k], (list, tuple)) for k in (1, 2, 3)):
+            raise ValueError("DiffNet's decoder takes HRNet's feature lists (model.encoder hrnet18)")
+        x16 = self.convs["72"](features[4], features[3])
+        x8 = self.convs["36"](x16, features[2])
+        x4 = self.convs["18"](x8, features[1])
+        x2 = self.convs["9"](x4, [features[0]])
+        x1 = self.convs["up_x9_1"](upsample(self.convs["up_x9_0"](x2)))
+        decoded = {0: x1, 1: x2, 2: x4, 3: x8}
+        return {("disp", s): self.sigmoid(self.convs[f"dispConvScale{s}"](decoded[s])) for s in self.scales}

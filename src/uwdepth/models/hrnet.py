@@ -1,53 +1,56 @@
-"""HRNet-W18-style multi-branch encoder, as used by DiffNet.
+"""HRNet-W18, the encoder of DiffNet, at its published depth and with its parameter names.
 
-HRNet keeps a high-resolution branch alive through the whole network and adds
-one lower-resolution branch per stage; after every module the branches
-exchange information ("multi-resolution fusion"), so each output sees both
-fine detail and wide context.
+HRNet keeps a high-resolution branch alive through the whole network and adds one
+lower-resolution branch per stage; after every module the branches exchange information
+("multi-resolution fusion"), so each output sees both fine detail and wide context.
 
-Layout (channel counts at ``width=1``; strides relative to the input image):
+Layout at ``width=1`` (strides relative to the input image):
 
-====================  ========================================  ==========
-part                  what it does                              output
-====================  ========================================  ==========
-stem conv1            3x3 stride-2 conv + BN + ReLU             64 @ /2  -> feature 0
-stem conv2            3x3 stride-2 conv + BN + ReLU             64 @ /4
-stage 1 (layer1)      Bottleneck blocks (expansion 4)           256 @ /4
+====================  =================================================  ==============
+part                  what it does                                       output
+====================  =================================================  ==============
+stem conv1/bn1        3x3 stride-2 conv + BN + ReLU                      64 @ /2
+stem conv2/bn2        3x3 stride-2 conv + BN + ReLU                      64 @ /4
+layer1                4 Bottlenecks (expansion 4)                        256 @ /4
 transition1           256 -> branches [18 @ /4, 36 @ /8]
-stage 2               HR module(s), 2 branches                  18, 36
-transition2           new branch from the /8 one                + 72 @ /16
-stage 3               HR module(s), 3 branches                  18, 36, 72
-transition3           new branch from the /16 one               + 144 @ /32
-stage 4               HR module(s), 4 branches                  18 @ /4 -> feature 1,
-                                                                36 @ /8 -> feature 2,
-                                                                72 @ /16 -> feature 3,
-                                                                144 @ /32 -> feature 4
-====================  ========================================  ==========
+stage2                1 module, 2 branches of 4 BasicBlocks              18, 36
+transition2           a new branch from the /8 one                       + 72 @ /16
+stage3                4 modules, 3 branches                              18, 36, 72
+transition3           a new branch from the /16 one                      + 144 @ /32
+stage4                3 modules, 4 branches                              18, 36, 72, 144
+====================  =================================================  ==============
 
-so ``num_ch_enc`` is ``[64, 18, 36, 72, 144]`` at width 1.
+The module tree follows the HRNet classification code DiffNet builds on, so a DiffNet
+``encoder.pth`` (and HRNet-W18's ImageNet checkpoint, less its classifier) loads by name:
+``layer1.0.downsample.0.weight``, ``transition1.1.0.0.weight``,
+``stage3.2.branches.1.3.conv2.weight``, ``stage4.0.fuse_layers.3.0.2.1.running_var`` ...
+Like DiffNet, the encoder sees the image in [0, 1] without normalisation, and a lower branch
+is brought up to a higher one by bilinear interpolation with aligned corners.
 
-Depth of the network: the published HRNet-W18 uses 4 Bottlenecks in stage 1,
-and (1, 4, 3) modules in stages 2/3/4 with 4 BasicBlocks per branch. To keep
-CPU training and tests affordable the defaults here are slimmer: 2
-Bottlenecks in stage 1 and a single module per stage with 2 BasicBlocks per
-branch. The topology (branches, transitions, fusion after every module) is
-the genuine HRNet one; pass ``stage1_blocks=4, stage_modules=(1, 4, 3),
-blocks_per_branch=4`` to get the full-depth W18 layout.
+DiffNet's forward hands its decoder every stage's output, grouped by resolution (see
+:class:`HRNetEncoder`); :func:`final_pyramid` keeps one feature per resolution for
+decoders that take a plain pyramid.
 """
 
 from __future__ import annotations
 
-from typing import List, Sequence
+from typing import List, Sequence, Union
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .resnet import BasicBlock, conv1x1, conv3x3, init_conv_bn, normalize_image, scale_channels
+from .resnet import BasicBlock, conv1x1, conv3x3, init_conv_bn, scale_channels
 
 # Branch widths of HRNet-W18 at width 1, from highest to lowest resolution.
 HRNET_W18_BRANCH_CHANNELS = (18, 36, 72, 144)
 HRNET_STEM_CHANNELS = 64
+STAGE1_BLOCKS = 4  # Bottlenecks in layer1
+STAGE_MODULES = (1, 4, 3)  # HR modules in stages 2, 3, 4
+BLOCKS_PER_BRANCH = 4
+
+# DiffNet's feature list: [stem /2, [stem /4, stage2..4 at /4], [stage2..4 at /8], [stage3..4 at /16], /32]
+HRNetFeatures = List[Union[torch.Tensor, List[torch.Tensor]]]
 
 
 class Bottleneck(nn.Module):
@@ -80,184 +83,138 @@ class Bottleneck(nn.Module):
         return self.relu(out + shortcut)
 
 
-def conv_bn_relu(in_channels: int, out_channels: int, stride: int) -> nn.Sequential:
-    """3x3 conv + BN + ReLU, the unit used by the stem and the transitions."""
-    return nn.Sequential(
-        conv3x3(in_channels, out_channels, stride),
-        nn.BatchNorm2d(out_channels),
-        nn.ReLU(inplace=True),
-    )
+def conv_bn(in_channels: int, out_channels: int, stride: int, relu: bool) -> nn.Sequential:
+    """3x3 conv + BN (+ ReLU): the unit of the transitions and of the downward fusions."""
+    layers: List[nn.Module] = [conv3x3(in_channels, out_channels, stride), nn.BatchNorm2d(out_channels)]
+    return nn.Sequential(*layers, nn.ReLU(inplace=True)) if relu else nn.Sequential(*layers)
 
 
-class UpsampleFuse(nn.Module):
-    """Bring a lower-resolution branch up to a higher-resolution one.
-
-    A 1x1 conv matches the channel count at the cheap low resolution, then
-    nearest-neighbour upsampling by ``2**scale_gap`` matches the size.
-
-    x: [B,in_channels,H,W] -> [B,out_channels,H*2^gap,W*2^gap]
-    """
-
-    def __init__(self, in_channels: int, out_channels: int, scale_gap: int) -> None:
-        super().__init__()
-        self.conv = conv1x1(in_channels, out_channels)
-        self.bn = nn.BatchNorm2d(out_channels)
-        self.scale_factor = 2**scale_gap
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.interpolate(self.bn(self.conv(x)), scale_factor=self.scale_factor, mode="nearest")
-
-
-def downsample_fuse(in_channels: int, out_channels: int, scale_gap: int) -> nn.Sequential:
-    """Bring a higher-resolution branch down by ``2**scale_gap``.
-
-    One stride-2 3x3 conv per halving; intermediate steps keep the source
-    channel count and use ReLU, the last one switches to ``out_channels`` and
-    skips the ReLU because the fused sum is rectified afterwards.
-    x: [B,in_channels,H,W] -> [B,out_channels,H/2^gap,W/2^gap]
-    """
-    steps: List[nn.Module] = []
-    for _ in range(scale_gap - 1):
-        steps.append(conv_bn_relu(in_channels, in_channels, stride=2))
-    steps.append(nn.Sequential(conv3x3(in_channels, out_channels, stride=2), nn.BatchNorm2d(out_channels)))
-    return nn.Sequential(*steps)
+def downward(in_channels: int, out_channels: int, halvings: int) -> nn.Sequential:
+    """Bring a higher-resolution branch down by 2**halvings: one stride-2 conv per halving, the
+    intermediate ones keeping the source's channels with a ReLU, the last one switching to
+    out_channels without (the fused sum is rectified afterwards).
+    x: [B,in_channels,H,W] -> [B,out_channels,H/2^halvings,W/2^halvings]"""
+    steps = [conv_bn(in_channels, in_channels, 2, relu=True) for _ in range(halvings - 1)]
+    return nn.Sequential(*steps, conv_bn(in_channels, out_channels, 2, relu=False))
 
 
 class HighResolutionModule(nn.Module):
     """Parallel residual branches followed by all-to-all fusion.
 
-    Branch ``i`` runs at stride ``4 * 2**i`` with ``channels[i]`` channels.
-    forward(xs: list of [B,channels[i],H_i,W_i]) -> list of the same shapes,
-    where output ``i`` = ReLU(sum over j of branch j resampled to branch i).
+    Branch ``i`` runs at stride ``4 * 2**i`` with ``channels[i]`` channels. fuse_layers[i][j]
+    brings branch j to branch i: a 1x1 conv + BN then bilinear upsampling from a lower branch,
+    :func:`downward` from a higher one, nothing for itself (an Identity, which holds no weights).
+    forward(xs: list of [B,channels[i],H_i,W_i]) -> list of the same shapes, output i =
+    ReLU(sum over j of branch j brought to branch i).
     """
 
     def __init__(self, channels: Sequence[int], blocks_per_branch: int) -> None:
         super().__init__()
         self.num_branches = len(channels)
         self.branches = nn.ModuleList(
-            nn.Sequential(*[BasicBlock(c, c) for _ in range(blocks_per_branch)]) for c in channels
-        )
-        self.fuse_layers = nn.ModuleList()
-        for target in range(self.num_branches):
-            row = nn.ModuleList()
-            for source in range(self.num_branches):
-                if source == target:
-                    row.append(nn.Identity())
-                elif source > target:
-                    row.append(UpsampleFuse(channels[source], channels[target], source - target))
-                else:
-                    row.append(downsample_fuse(channels[source], channels[target], target - source))
-            self.fuse_layers.append(row)
-        self.relu = nn.ReLU(inplace=False)
+            nn.Sequential(*[BasicBlock(c, c) for _ in range(blocks_per_branch)]) for c in channels)
+        self.fuse_layers = nn.ModuleList(
+            nn.ModuleList(nn.Identity() if source == target
+                          else nn.Sequential(conv1x1(channels[source], channels[target]),
+                                             nn.BatchNorm2d(channels[target])) if source > target
+                          else downward(channels[source], channels[target], target - source)
+                          for source in range(self.num_branches))
+            for target in range(self.num_branches))
+        self.relu = nn.ReLU(inplace=True)
 
     def forward(self, xs: List[torch.Tensor]) -> List[torch.Tensor]:
         if len(xs) != self.num_branches:
             raise ValueError(f"expected {self.num_branches} branch inputs, got {len(xs)}")
         branch_out = [branch(x) for branch, x in zip(self.branches, xs)]
         fused = []
-        for row in self.fuse_layers:
-            total = row[0](branch_out[0])
-            for source in range(1, self.num_branches):
-                total = total + row[source](branch_out[source])
+        for target, row in enumerate(self.fuse_layers):
+            total = None
+            for source, bring in enumerate(row):  # summed in branch order, as HRNet does
+                moved = bring(branch_out[source])
+                if source > target:
+                    moved = F.interpolate(moved, size=branch_out[target].shape[-2:], mode="bilinear",
+                                          align_corners=True)
+                total = moved if total is None else total + moved
             fused.append(self.relu(total))
         return fused
 
 
-class Transition(nn.Module):
+class Transition(nn.ModuleList):
     """Adapt the branch list between stages and spawn one new branch.
 
-    Existing branches keep their resolution; a 3x3 conv is inserted only where
-    the channel count changes (after stage 1). The new, lowest-resolution
-    branch is a stride-2 conv from the previous lowest one.
-
+    Existing branches keep their resolution; a 3x3 conv + BN + ReLU is inserted only where the
+    channel count changes (after stage 1), an Identity elsewhere. The new, lowest-resolution
+    branch is a stride-2 one from the previous lowest, wrapped once more as HRNet names it
+    (``transition1.1.0.0.weight``). A list itself, so that its entries are named 0, 1, ...
     forward(xs: list of len(in_channels)) -> list of len(out_channels)
     """
 
     def __init__(self, in_channels: Sequence[int], out_channels: Sequence[int]) -> None:
-        super().__init__()
         if len(out_channels) != len(in_channels) + 1:
             raise ValueError("a transition adds exactly one branch")
-        self.adapters = nn.ModuleList()
-        for c_in, c_out in zip(in_channels, out_channels):
-            self.adapters.append(nn.Identity() if c_in == c_out else conv_bn_relu(c_in, c_out, stride=1))
-        self.new_branch = conv_bn_relu(in_channels[-1], out_channels[-1], stride=2)
+        adapters: List[nn.Module] = [nn.Identity() if c_in == c_out else conv_bn(c_in, c_out, 1, relu=True)
+                                     for c_in, c_out in zip(in_channels, out_channels)]
+        super().__init__([*adapters, nn.Sequential(conv_bn(in_channels[-1], out_channels[-1], 2, relu=True))])
 
     def forward(self, xs: List[torch.Tensor]) -> List[torch.Tensor]:
-        out = [adapter(x) for adapter, x in zip(self.adapters, xs)]
-        out.append(self.new_branch(xs[-1]))
-        return out
+        return [layer(x) for layer, x in zip(self, [*xs, xs[-1]])]
 
 
 class HRNetEncoder(nn.Module):
-    """HRNet-W18-style encoder returning a 5-level feature pyramid.
+    """HRNet-W18 as DiffNet uses it.
 
     Args:
-        width: channel multiplier. Stem/stage-1 channels are rounded to a
-            multiple of 8 (min 8), branch channels to a multiple of 4 (min 4);
-            width 1 gives the exact W18 counts.
-        stage1_blocks: Bottleneck blocks in stage 1.
-        stage_modules: number of HR modules in stages 2, 3 and 4.
-        blocks_per_branch: BasicBlocks per branch inside each HR module.
+        width: channel multiplier. Width 1 gives the exact W18 counts; other widths round the stem
+            to a multiple of 8 and the branches to a multiple of 4 (at least 4), for small runs.
+        num_input_channels: 3 for an image.
 
-    forward(x: [B,3,H,W] in [0,1]) returns 5 features:
-        0: [B,64w,H/2,W/2]     first stem conv
-        1: [B,18w,H/4,W/4]     highest-resolution branch
-        2: [B,36w,H/8,W/8]
-        3: [B,72w,H/16,W/16]
-        4: [B,144w,H/32,W/32]  lowest-resolution branch
-    ``num_ch_enc`` lists those channel counts.
+    forward(x: [B,3,H,W] in [0,1]) returns DiffNet's five entries:
+        0: [B,64w,H/2,W/2]                       the first stem conv
+        1: 4 tensors at /4: the second stem conv [B,64w,...] and branch 0 of stages 2, 3, 4 [B,18w,...]
+        2: 3 tensors at /8: branch 1 of stages 2, 3, 4 [B,36w,...]
+        3: 2 tensors at /16: branch 2 of stages 3, 4 [B,72w,...]
+        4: [B,144w,H/32,W/32]                    branch 3 of stage 4
+    ``num_ch_enc`` is [64w, 18w, 36w, 72w, 144w], as DiffNet's trainer sets it.
     """
 
-    def __init__(
-        self,
-        width: float = 1.0,
-        stage1_blocks: int = 2,
-        stage_modules: Sequence[int] = (1, 1, 1),
-        blocks_per_branch: int = 2,
-        num_input_channels: int = 3,
-    ) -> None:
+    def __init__(self, width: float = 1.0, num_input_channels: int = 3) -> None:
         super().__init__()
-        if len(stage_modules) != 3 or min(stage_modules) < 1:
-            raise ValueError(f"stage_modules needs 3 positive counts (stages 2-4), got {stage_modules}")
-        if stage1_blocks < 1 or blocks_per_branch < 1:
-            raise ValueError("stage1_blocks and blocks_per_branch must be >= 1")
         stem = scale_channels(HRNET_STEM_CHANNELS, width)
-        branch_channels = [scale_channels(c, width, divisor=4, minimum=4) for c in HRNET_W18_BRANCH_CHANNELS]
-        self.num_ch_enc: List[int] = [stem] + branch_channels
+        branches = [scale_channels(c, width, divisor=4, minimum=4) for c in HRNET_W18_BRANCH_CHANNELS]
+        self.num_ch_enc: List[int] = [stem] + branches
 
         self.conv1 = conv3x3(num_input_channels, stem, stride=2)
         self.bn1 = nn.BatchNorm2d(stem)
         self.conv2 = conv3x3(stem, stem, stride=2)
         self.bn2 = nn.BatchNorm2d(stem)
         self.relu = nn.ReLU(inplace=True)
-
-        stage1_planes = stem
-        stage1_out = stage1_planes * Bottleneck.expansion
-        self.layer1 = nn.Sequential(
-            Bottleneck(stem, stage1_planes),
-            *[Bottleneck(stage1_out, stage1_planes) for _ in range(stage1_blocks - 1)],
-        )
-
-        # transition1 is special: it turns the single stage-1 stream into two
-        # branches, so the "existing" branch also changes width.
-        self.transition1 = Transition([stage1_out], branch_channels[:2])
-        self.stage2 = self._make_stage(branch_channels[:2], stage_modules[0], blocks_per_branch)
-        self.transition2 = Transition(branch_channels[:2], branch_channels[:3])
-        self.stage3 = self._make_stage(branch_channels[:3], stage_modules[1], blocks_per_branch)
-        self.transition3 = Transition(branch_channels[:3], branch_channels[:4])
-        self.stage4 = self._make_stage(branch_channels[:4], stage_modules[2], blocks_per_branch)
+        # HRNet's layer1 has 64 planes whatever the stem: scaled like the stem here.
+        stage1_out = stem * Bottleneck.expansion
+        self.layer1 = nn.Sequential(Bottleneck(stem, stem),
+                                    *[Bottleneck(stage1_out, stem) for _ in range(STAGE1_BLOCKS - 1)])
+        self.transition1 = Transition([stage1_out], branches[:2])
+        self.stage2 = _stage(branches[:2], STAGE_MODULES[0])
+        self.transition2 = Transition(branches[:2], branches[:3])
+        self.stage3 = _stage(branches[:3], STAGE_MODULES[1])
+        self.transition3 = Transition(branches[:3], branches[:4])
+        self.stage4 = _stage(branches[:4], STAGE_MODULES[2])
         init_conv_bn(self)
 
-    @staticmethod
-    def _make_stage(channels: Sequence[int], num_modules: int, blocks_per_branch: int) -> nn.Sequential:
-        """Chain ``num_modules`` HR modules; each passes a branch list on."""
-        return nn.Sequential(*[HighResolutionModule(channels, blocks_per_branch) for _ in range(num_modules)])
+    def forward(self, x: torch.Tensor) -> HRNetFeatures:
+        half = self.relu(self.bn1(self.conv1(x)))
+        quarter = self.relu(self.bn2(self.conv2(half)))
+        stage2 = self.stage2(self.transition1([self.layer1(quarter)]))
+        stage3 = self.stage3(self.transition2(stage2))
+        stage4 = self.stage4(self.transition3(stage3))
+        return [half, [quarter, stage2[0], stage3[0], stage4[0]], [stage2[1], stage3[1], stage4[1]],
+                [stage3[2], stage4[2]], stage4[3]]
 
-    def forward(self, x: torch.Tensor) -> List[torch.Tensor]:
-        half_res = self.relu(self.bn1(self.conv1(normalize_image(x))))
-        quarter_res = self.relu(self.bn2(self.conv2(half_res)))
-        stream = self.layer1(quarter_res)
-        branches = self.stage2(self.transition1([stream]))
-        branches = self.stage3(self.transition2(branches))
-        branches = self.stage4(self.transition3(branches))
-        return [half_res] + branches
+
+def _stage(channels: Sequence[int], num_modules: int) -> nn.Sequential:
+    """Chain num_modules HR modules; each passes a branch list on."""
+    return nn.Sequential(*[HighResolutionModule(channels, BLOCKS_PER_BRANCH) for _ in range(num_modules)])
+
+
+def final_pyramid(features: HRNetFeatures) -> List[torch.Tensor]:
+    """One feature per resolution, the last stage's: [/2, /4, /8, /16, /32] with num_ch_enc channels."""
+    return [f[-1] if isinstance(f, list) else f for f in features]

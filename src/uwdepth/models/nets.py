@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from .decoders import DiffNetDecoder, DispDict, Monodepth2Decoder
-from .hrnet import HRNetEncoder
+from .hrnet import HRNetEncoder, final_pyramid
 from .pose import PoseDecoder
 from .resnet import ResnetEncoder
 
@@ -73,12 +73,17 @@ class DepthNet(nn.Module):
         self.decoder_name = decoder
         self.width = width
         self.scales = tuple(sorted(set(int(s) for s in scales)))
+        if decoder == "diffnet" and encoder != "hrnet18":
+            raise ValueError(f"the diffnet decoder takes HRNet's feature lists: use encoder hrnet18, not {encoder}")
         self.encoder = build_encoder(encoder, width=width)
         self.decoder = DECODER_NAMES[decoder](self.encoder.num_ch_enc, scales=self.scales, width=width)
+        # Monodepth2's decoder takes one feature per resolution: HRNet's last stage's.
+        self.plain_pyramid = encoder == "hrnet18" and decoder != "diffnet"
 
     def forward(self, img: torch.Tensor) -> DispDict:
         check_image_size(img, "image")
-        return self.decoder(self.encoder(img))
+        features = self.encoder(img)
+        return self.decoder(final_pyramid(features) if self.plain_pyramid else features)
 
 
 class PoseNet(nn.Module):
