@@ -62,7 +62,7 @@ def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
     if label == "(a)":
         assert params["data"]["source"] == "flsea" and params["model"]["encoder"] == "hrnet18"
         start = json.loads((work / "reports" / "train" / "full.json").read_text())["start"]
-        assert start["from"].endswith("diffnet_640x192")
+        assert start["from"].startswith(paths["/weights/diffnet_640x192"])  # then its underwater phase
         assert json.loads((work / "reports" / "metrics" / "rows" / "full.json").read_text())["abs_rel"] > 0
     else:
         assert params["data"]["source"] == "folder" and data["frame_step"]["dive"]["chosen"] > 1
