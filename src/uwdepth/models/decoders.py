@@ -219,7 +219,7 @@ class DiffNetDecoder(nn.Module):
         "up_x9_0", upsample, "up_x9_1": ConvBlocks 32 -> 16 -> 16 @ /1     disparity scale 0
     ``convs`` is keyed as DiffNet's, and the same modules are listed again in ``decoder`` as
     DiffNet does, so its ``depth.pth`` (which holds both names for each weight) loads strictly
-    and the files written here load in DiffNet's code. All four disparity convolutions exist
+    and the files written here carry both names as DiffNet's do. All four disparity convolutions exist
     whatever ``scales`` asks for; forward returns the requested ones.
 
     forward(features) -> {("disp", s): [B,1,H/2^s,W/2^s] in (0,1)} for s in ``scales``.
