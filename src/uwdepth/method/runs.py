@@ -4,7 +4,7 @@ A run's curves are logged into its working folder (beside its checkpoint), so a 
 after a kill continues them from the checkpoint's step; the stage publishes them together
 with the weights and the summary once every seed has finished. While it trains, each run's
 curves are also mirrored, file by file and atomically, into a watch folder (reports/live/<stage>/
-for the pipeline), so that ``dvc plots show reports/live`` draws them as they grow.
+for the pipeline), so that ``dvc plots show`` on those files draws them as they grow.
 """
 
 from __future__ import annotations
