@@ -1,6 +1,8 @@
 import dataclasses
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -175,3 +177,49 @@ def test_hand_edits_to_params_yaml_are_named_before_an_experiment_drops_them(tmp
     assert "dvc exp run composes params.yaml again from conf/ and drops these" in err
     load_params(environ={})
     assert capsys.readouterr().err == ""
+
+
+def test_the_exp_run_guard_reads_dvc_s_command_line():
+    from uwdepth.exp_run import in_exp_run, refusal
+
+    assert in_exp_run(["dvc", "exp", "run", "-S", "train.steps=5"]) and in_exp_run(["dvc", "-q", "exp", "run"])
+    assert not in_exp_run(["dvc", "exp", "run", "--no-hydra"]) and not in_exp_run(["dvc", "repro"])
+    assert not in_exp_run(["-c"]) and not in_exp_run(["dvc", "exp", "show"])
+    line = refusal([f"k{i}" for i in range(8)])
+    assert "\n" not in line and "k5 and 2 more" in line and "git checkout params.yaml" in line
+
+
+def test_dvc_exp_run_plans_a_fresh_clone_and_refuses_to_drop_hand_edits(tmp_path):
+    """Through DVC itself: `dvc exp run --dry` prints every stage before any input exists; a hand
+    edit stops `dvc exp run` before params.yaml is composed again, and stays; the composed file, and
+    the params an earlier experiment left in the workspace, run as usual."""
+    import shutil
+
+    from conftest import run_cmd
+
+    work = tmp_path / "repo"
+    work.mkdir()
+    for item in ("conf", "hydra_plugins"):
+        shutil.copytree(REPO / item, work / item, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "params.yaml", work / "params.yaml")
+    (work / "dvc.yaml").write_text(yaml.safe_dump({"stages": {
+        "first": {"cmd": "python -c 'print(1)' > a.txt", "params": ["train.steps"], "outs": ["a.txt"]},
+        "second": {"cmd": "python -c 'print(2)' > b.txt", "deps": ["a.txt"], "outs": ["b.txt"]}}}))
+    for args in (["git", "init", "-q"], ["git", "config", "user.email", "ci@example.com"],
+                 ["git", "config", "user.name", "ci"], ["dvc", "init", "-q"],
+                 ["dvc", "config", "hydra.enabled", "true"], ["git", "add", "-A"], ["git", "commit", "-qm", "i"]):
+        run_cmd(args, work)
+    plan = run_cmd(["dvc", "exp", "run", "--dry"], work)
+    assert "Running stage 'second'" in plan and not (work / "a.txt").exists()
+    run_cmd(["dvc", "exp", "run", "-S", "train.steps=5"], work)
+    run_cmd(["dvc", "exp", "run"], work)  # the previous experiment's params are not a hand edit
+    edited = yaml.safe_load((work / "params.yaml").read_text())
+    edited["train"]["steps"], edited["train"]["lr"] = 777, 0.5
+    (work / "params.yaml").write_text(yaml.safe_dump(edited, sort_keys=False))
+    before = (work / "params.yaml").read_text()
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+    refused = subprocess.run(["dvc", "exp", "run", "-S", "train.threads=1"], cwd=work, env=env,
+                             capture_output=True, text=True)
+    assert refused.returncode != 0
+    assert "ERROR: params.yaml has hand edits at train.lr, train.steps, which dvc exp run would drop" in refused.stderr
+    assert "Traceback" not in refused.stderr and (work / "params.yaml").read_text() == before
