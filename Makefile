@@ -51,5 +51,6 @@ clean:
 	rm -rf data/raw data/splits data/cache data/models data/eval dvclive
 
 # params.yaml is composed from conf/ (as `dvc exp run` composes it): run after editing conf/.
+# It refuses to drop hand edits made to params.yaml; FORCE=1 drops them.
 params: setup
-	$(BIN)/python -c "from pathlib import Path; from dvc.utils.hydra import compose_and_dump; compose_and_dump('params.yaml', str(Path('conf').resolve()), None, 'config', '.', [])"
+	$(BIN)/python -m uwdepth.exp_run --compose $(if $(FORCE),--force)

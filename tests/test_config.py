@@ -189,6 +189,21 @@ def test_the_exp_run_guard_reads_dvc_s_command_line():
     assert "\n" not in line and "k5 and 2 more" in line and "git checkout params.yaml" in line
 
 
+def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
+    import shutil
+
+    from uwdepth.exp_run import compose_params
+
+    shutil.copytree(REPO / "conf", tmp_path / "conf")
+    shutil.copy(REPO / "params.yaml", tmp_path / "params.yaml")
+    edited = (tmp_path / "params.yaml").read_text().replace("\n  steps: 320\n", "\n  steps: 321\n", 1)
+    (tmp_path / "params.yaml").write_text(edited)
+    assert "make params would drop" in compose_params(tmp_path)
+    assert (tmp_path / "params.yaml").read_text() == edited
+    assert compose_params(tmp_path, force=True) is None
+    assert (tmp_path / "params.yaml").read_text() == (REPO / "params.yaml").read_text()
+
+
 def test_dvc_exp_run_plans_a_fresh_clone_and_refuses_to_drop_hand_edits(tmp_path):
     """Through DVC itself: `dvc exp run --dry` prints every stage before any input exists; a hand
     edit stops `dvc exp run` before params.yaml is composed again, and stays; the composed file, and

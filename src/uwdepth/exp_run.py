@@ -1,5 +1,6 @@
 """What the project adds to `dvc exp run`: hand edits to params.yaml are never dropped unseen, and
-`dvc exp run --dry` prints its plan on a fresh clone.
+`dvc exp run --dry` prints its plan on a fresh clone. `make params` (`python -m uwdepth.exp_run
+--compose`) composes params.yaml the same way and refuses to drop hand edits too.
 
 With Hydra composition on (.dvc/config), every `dvc exp run` composes params.yaml afresh from conf/
 and its -S overrides. Just before composing, DVC loads Hydra's plugins from the repository root,
@@ -62,11 +63,11 @@ def hand_edited_keys(root: Path) -> list[str]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def refusal(keys: list[str]) -> str:
-    """One line naming the hand-edited keys and the three ways on."""
+def refusal(keys: list[str], command: str = "dvc exp run") -> str:
+    """One line naming the hand-edited keys and the ways on."""
     shown = ", ".join(keys[:6]) + (f" and {len(keys) - 6} more" if len(keys) > 6 else "")
-    return (f"params.yaml has hand edits at {shown}, which dvc exp run would drop (it composes params.yaml "
-            "from conf/): make them in conf/config.yaml (then make params), pass them as -S key=value, "
+    return (f"params.yaml has hand edits at {shown}, which {command} would drop (it composes params.yaml "
+            "from conf/): make them in conf/config.yaml, pass them as -S key=value, "
             "or discard them with git checkout params.yaml")
 
 
@@ -102,3 +103,28 @@ def on_exp_run(root: Path, argv: list[str] | None = None) -> None:
     refuse_lost_hand_edits(root)
     if "--dry" in argv:
         let_dry_runs_pass_missing_inputs()
+
+
+def compose_params(root: Path, force: bool = False) -> str | None:
+    """Writes root/params.yaml as conf/ composes it; returns the refusal instead when that would drop
+    hand edits and force is off."""
+    keys = [] if force else hand_edited_keys(Path(root))
+    if keys:
+        return refusal(keys, "make params") + " (make params FORCE=1 drops them)"
+    from dvc.utils.hydra import compose_and_dump
+
+    compose_and_dump(str(Path(root) / "params.yaml"), str((Path(root) / "conf").resolve()), None, "config",
+                     str(Path(root)), [])
+    return None
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m uwdepth.exp_run", description="Compose params.yaml from conf/.")
+    parser.add_argument("--compose", action="store_true", required=True, help="write params.yaml from conf/")
+    parser.add_argument("--force", action="store_true", help="drop hand edits made to params.yaml")
+    problem = compose_params(Path("."), parser.parse_args().force)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        sys.exit(2)
