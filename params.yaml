@@ -3,6 +3,7 @@ data:
   val_frames: 10
   train_only_scenes:
   - canyon_1
+  embedded_twin: false
   synthetic:
     seed: 0
     scenes: 4
@@ -103,6 +104,30 @@ augment:
     p: 1.0
     apply_to: input
     variants: 4
+uwnet:
+  enabled: false
+  steps: 600
+  batch_size: 4
+  lr: 0.0001
+  cycle_weight: 5.0
+  max_depth: 15.0
+  pool_size: 50
+  blocks: 5
+  growth: 12
+  head: 32
+  checkpoint_every: 200
+  rgbd:
+    path: null
+    depth_scale: 1.0
+eval:
+  test_frames: 30
+  min_depth: 0.001
+  max_depth: 80.0
+  bg_scenes: []
+  batch_size: 16
+report:
+  preview_frames: 4
+  max_frame_gap: 6
 ablations:
   baseline:
     loss:
@@ -165,27 +190,3 @@ ablations:
       lvw:
         enabled: true
         mean_one: true
-uwnet:
-  enabled: false
-  steps: 600
-  batch_size: 4
-  lr: 0.0001
-  cycle_weight: 5.0
-  max_depth: 15.0
-  pool_size: 50
-  blocks: 5
-  growth: 12
-  head: 32
-  checkpoint_every: 200
-  rgbd:
-    path: null
-    depth_scale: 1.0
-eval:
-  test_frames: 30
-  min_depth: 0.001
-  max_depth: 80.0
-  bg_scenes: []
-  batch_size: 16
-report:
-  preview_frames: 4
-  max_frame_gap: 6

@@ -1,9 +1,11 @@
 # Every knob of the pipeline, grouped by stage; validated when a stage starts. This file and the
 # profiles beside it compose params.yaml: `dvc exp run -S data=flsea -S model=paper -S hardware=gpu`
 # composes and runs (Hydra), `make params` writes params.yaml for `dvc repro`. Values marked ???
-# come from the profiles: data=synthetic|flsea|folder, model=small|paper, hardware=cpu|gpu.
+# come from the profiles: data=synthetic|flsea|folder, model=small|paper, hardware=cpu|gpu; the
+# trained rows (ablations) from rows=paper|full (a profile may choose them: data=folder trains full).
 defaults:
   - _self_
+  - rows: paper
   - data: synthetic
   - model: small
   - hardware: cpu
@@ -12,6 +14,8 @@ data:
   source: ???                # synthetic | flsea | folder
   val_frames: ???            # per scene, before the test frames
   train_only_scenes: ???     # wholly in train
+  embedded_twin: false       # data without an in-air twin (flsea, folder): render the benchmark's twin
+                             # scenes (data.synthetic) beside it, for the shared start's in-air phase
   synthetic:
     seed: 0
     scenes: 4
@@ -123,20 +127,6 @@ augment:
     p: 1.0
     apply_to: input          # input | input_and_target (the authors' code)
     variants: 4
-
-ablations:                   # the trained rows of the paper's Table I: each overrides any keys of loss and augment
-  baseline: {loss: {alpha: 0.15}}
-  alpha:    {loss: {alpha: 0.1}}
-  corr:     {loss: {alpha: 0.1, corr: {enabled: true}}}
-  lvw:      {loss: {alpha: 0.1, lvw: {enabled: true}}}
-  aug:      {loss: {alpha: 0.1},                                        augment: {homomorphic: {enabled: true}}}
-  lvw_aug:  {loss: {alpha: 0.1, lvw: {enabled: true}},                  augment: {homomorphic: {enabled: true}}}
-  corr_aug: {loss: {alpha: 0.1, corr: {enabled: true}},                 augment: {homomorphic: {enabled: true}}}
-  corr_lvw: {loss: {alpha: 0.1, lvw: {enabled: true}, corr: {enabled: true}}}
-  full:     {loss: {alpha: 0.1, lvw: {enabled: true}, corr: {enabled: true}}, augment: {homomorphic: {enabled: true}}}
-  # A control, not a paper row: LVW's pattern with its weights at mean 1 per image, so that the
-  # reprojection term keeps its size against smoothness (README: what LVW does at 96 px).
-  lvw_control: {loss: {alpha: 0.1, lvw: {enabled: true, mean_one: true}}}
 
 uwnet:                       # the UW-Net row of Table I (Gupta and Mitra, ICIP 2019): unpaired domain transfer
   enabled: false             # `dvc exp run -S uwnet.enabled=true` trains it

@@ -21,7 +21,7 @@ def main(argv=None):
         raw = out.dir(RAW)
         motion = sources.build_raw(cfg.source, cfg.synthetic, cfg.flsea, cfg.folder, raw, DOWNLOADS,
                                    train_size=train_size, target_px=cfg.motion_target_px,
-                                   workers=len(os.sched_getaffinity(0)))
+                                   workers=len(os.sched_getaffinity(0)), embedded_twin=cfg.embedded_twin)
         source, scenes = layout.load_dataset(raw)
         split = layout.split_scenes(scenes, params.eval.test_frames, cfg.val_frames, cfg.train_only_scenes,
                                     min_train=len(params.train.frame_ids))

@@ -19,7 +19,7 @@ def main(argv=None):
     params = load_params()
     layout.set_max_pixels(params.data.max_pixels)
     _, scenes = layout.load_dataset("data/raw")
-    splits = {name: layout.read_split("data/splits", name) for name in layout.SPLITS}
+    splits = layout.read_splits("data/splits")
     with stage_outputs() as out:
         manifest = cache.build_cache(scenes, splits, out.dir(CACHE), params.preprocess.width, params.preprocess.height,
                                      params.augment.homomorphic, seed=params.data.synthetic.seed)

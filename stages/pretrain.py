@@ -1,6 +1,7 @@
 """Stage pretrain: the start every row shares. Monodepth2's recipe in air on the benchmark's twin
-scenes (the embedded analogue of KITTI weights), then, with pretrain.underwater_steps, underwater
-on the training frames; or train.init_from's published weights, checked, as the start."""
+scenes (the embedded analogue of KITTI weights; rendered beside FLSea or footage with
+data.embedded_twin), then, with pretrain.underwater_steps, underwater on the training frames; or
+train.init_from's published weights, checked, as the start."""
 
 import dataclasses
 import shutil
@@ -35,8 +36,9 @@ def imagenet_or_refuse(model, refuse: bool) -> str:
     wanted = (f"DiffNet's diffnet_640x192 folder ({DIFFNET_WEIGHTS})" if model.encoder == "hrnet18"
               else "Monodepth2's mono_640x192 folder (https://github.com/nianticlabs/monodepth2)")
     raise ConfigError(f"params.yaml: this data has no in-air twin to pretrain on and nothing to start from: set "
-                      f"train.init_from to {wanted}, or model.pretrained to an ImageNet file; "
-                      "pretrain.enabled: false trains from random weights")
+                      f"train.init_from to {wanted}, or model.pretrained to an ImageNet file, or "
+                      "data.embedded_twin: true to pretrain on the benchmark's; pretrain.enabled: false trains "
+                      "from random weights")
 
 
 def main(argv=None):
@@ -62,14 +64,15 @@ def main(argv=None):
             nets = build_networks(params.model)
             ckpt.load_weights(source, nets.depth, nets.pose)  # refuses a mismatching architecture here
             start, info["from"] = source, str(source)
-        elif not cfg.enabled or not cache.manifest["splits"]["train"]["twin"]:
+        elif not cfg.enabled or not cache.has_in_air():
             info["from"] = imagenet_or_refuse(params.model, refuse=cfg.enabled)
         else:
             air = WORK / "air" / "weights"
             info["phases"]["in_air"] = train_logged(phase(cfg.steps, cfg.lr_step, True), cache, air, WORK / "air",
                                                     curves / "in_air", None, watch=WATCH / "in_air",
                                                     val_metrics=depth_metrics)
-            start, info["from"] = air, "in-air twin"
+            own = cache.manifest["splits"]["train"]["twin"]
+            start, info["from"] = air, "in-air twin" if own else "the benchmark's in-air twin, rendered beside the data"
         if cfg.enabled and cfg.underwater_steps:
             info["phases"]["underwater"] = train_logged(phase(cfg.underwater_steps, cfg.underwater_lr_step, False),
                                                         cache, weights, WORK / "underwater", curves / "underwater", start,

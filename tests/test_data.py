@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, write_flsea_scene
-from uwdepth.config import FlseaConfig, FolderConfig
+from uwdepth.config import AugmentConfig, FlseaConfig, FolderConfig
 from uwdepth.data import layout, sources, synthetic
 from uwdepth.errors import UwdepthError
 
@@ -313,3 +313,47 @@ def test_folder_source_stays_inside_the_raw_folder(tmp_path):
                          raw, progress=False)
     written = [p for p in tmp_path.rglob("*.tiff")]
     assert written and all(raw in p.parents for p in written)
+
+
+def test_footage_with_the_embedded_twin_pretrains_in_air_on_the_benchmarks_scenes(tmp_path):
+    """data.embedded_twin beside a user's video: the benchmark's in-air frames become air-only
+    scenes, in no split that rows train or are scored on, and the in-air phase trains on them."""
+    from uwdepth.config import HomomorphicConfig, SyntheticConfig
+    from uwdepth.data.cache import Cache, build_cache
+    from uwdepth.method.train import Batcher
+
+    video = tmp_path / "dive.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 40))
+    for k in range(6):
+        writer.write(np.full((40, 64, 3), 20 * k, np.uint8))
+    writer.release()
+    (tmp_path / "cam.yaml").write_text("width: 640\nheight: 400\nfx: 500\nfy: 500\ncx: 320\ncy: 200\n")
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    twin_cfg = SyntheticConfig(scenes=2, frames=5, width=64, height=40)
+    sources.build_raw("folder", twin_cfg, FlseaConfig(), FolderConfig(path=str(video), intrinsics=str(tmp_path / "cam.yaml")),
+                      raw, tmp_path / "dl", progress=False, embedded_twin=True)
+    _, scenes = layout.load_dataset(raw)
+    assert [(s.name, s.air_only) for s in scenes] == [("dive", False), ("in_air_canyon_0", True), ("in_air_canyon_1", True)]
+    rendered = next(iter(synthetic.render_scene(sources.synthetic_scene_specs(twin_cfg)[0]))).image_air
+    assert np.array_equal(layout.read_rgb(scenes[1].frames[0].image), rendered)
+    split = layout.split_scenes(scenes, test_frames=2, val_frames=0, train_only=[])
+    assert all(i.startswith("dive/") for name in layout.SPLITS for i in split[name]) and len(split["air"]) == 10
+    (tmp_path / "splits").mkdir()
+    layout.write_splits(tmp_path / "splits", split)
+    assert layout.read_splits(tmp_path / "splits") == split
+    build_cache(scenes, split, tmp_path / "cache", 64, 32, HomomorphicConfig(variants=0), progress=False)
+    cache = Cache(tmp_path / "cache")
+    assert cache.has_in_air() and cache.in_air().ids == split["air"]
+    batch = Batcher(cache.in_air(), {i: cache.K(i) for i in range(len(cache.scenes))}, (0, -1, 1),
+                    AugmentConfig(), in_air=True).batch(0, 2, seed=0)
+    assert batch["K"][0, 0, 0] == pytest.approx(cache.K(1)[0, 0])  # the benchmark's camera, not the dive's
+    (tmp_path / "plain").mkdir()
+    layout.write_splits(tmp_path / "plain", {k: v for k, v in split.items() if k != "air"})
+    assert not (tmp_path / "plain" / "air.txt").exists()  # data without it: the split files as before
+
+
+def test_an_unknown_scene_role_is_refused(tmp_path):
+    layout.write_dataset_index(tmp_path, "folder", {"x": {"path": "x", "intrinsics": {}, "role": "sky"}})
+    with pytest.raises(UwdepthError, match="role must be air or absent"):
+        layout.load_dataset(tmp_path)

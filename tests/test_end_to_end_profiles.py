@@ -67,6 +67,11 @@ def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
     else:
         assert params["data"]["source"] == "folder" and data["frame_step"]["dive"]["chosen"] > 1
         assert (work / "data" / "models" / "full" / "s0" / "model.json").exists()
+        # one model of the dive: the full method's row, one seed, from the benchmark's in-air twin
+        assert list(params["ablations"]) == ["full"] and params["train"]["seeds"] == [0]
+        assert not (work / "data" / "models" / "baseline").exists()
+        start = json.loads((work / "reports" / "train" / "pretrain.json").read_text())
+        assert start["from"].startswith("the benchmark's in-air twin, rendered beside the data") and start["phases"]["in_air"]
 
 
 def test_own_footage_from_video_to_metric_point_clouds(tmp_path):

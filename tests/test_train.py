@@ -71,9 +71,10 @@ def test_non_finite_loss_stops_with_step_and_terms(tiny_cache, tmp_path):
 
 def test_batch_contract_and_flip_mirrors_principal_point(tiny_cache):
     cache = Cache(tiny_cache / "cache")
-    split = cache.split("train")
+    split = cache.in_air()
+    assert np.array_equal(split.frames, cache.split("train").twin)
     batcher = Batcher(split, {i: cache.K(i) for i in range(len(cache.scenes))}, (0, -1, 1),
-                      AugmentConfig(flip=True), use_twin=True)
+                      AugmentConfig(flip=True), in_air=True)
     b = batcher.batch(0, 4, seed=0)
     assert b["inputs"].shape == (4, 3, 3, 32, 64) and b["prior"].shape == (4, 1, 32, 64)
     cx = cache.K(0)[0, 2]

@@ -88,6 +88,7 @@ class DataConfig:
     motion_target_px: float = _bounded(3.0, 0.1, 100.0)  # every: auto aims at this median flow at training size
     max_pixels: int = _bounded(50_000_000, 1, 10_000_000_000)  # an image declaring more is refused before decoding
     train_only_scenes: list[str] = _names("canyon_1")
+    embedded_twin: bool = False  # also render the benchmark's in-air twin, for the shared start's in-air phase
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     flsea: FlseaConfig = field(default_factory=FlseaConfig)
     folder: FolderConfig = field(default_factory=FolderConfig)

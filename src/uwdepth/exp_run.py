@@ -9,9 +9,9 @@ process. Both helpers act only there (the command line is `dvc ... exp run ...`)
 
 - Hand edits: the edit is still in the working tree at that moment (DVC has re-applied the
   workspace), so it can be named and the run refused before anything is overwritten. Not a hand
-  edit: params.yaml as conf/ composes it, or exactly as an earlier experiment wrote it (`dvc exp
-  run` leaves its params in the workspace, and `dvc exp apply` restores them), since a new
-  experiment composing afresh is what Hydra's users expect there.
+  edit: params.yaml as conf/ composes it, or exactly as some composition wrote it: at HEAD, in an
+  earlier experiment (`dvc exp run` leaves its params in the workspace, and `dvc exp apply`
+  restores them), or by the last `make params`. So an edit to conf/ alone composes as usual.
 - Dry runs: DVC's dry run asks its run cache about each stage it would run, and that lookup
   hashes every dependency, so the first stage whose input an earlier (not run) stage would make
   fails with "No such file" (DVC issue 9021). A stage with a missing dependency cannot be
@@ -33,29 +33,36 @@ def in_exp_run(argv: list[str]) -> bool:
     return any(a == "exp" and b == "run" for a, b in zip(words, words[1:])) and "--no-hydra" not in words
 
 
-def experiment_params_blobs(root: Path) -> set[str]:
-    """Git blob ids of params.yaml in every experiment commit under refs/exps."""
-    refs = subprocess.run(["git", "for-each-ref", "--format=%(objectname):params.yaml", "refs/exps"],
-                          cwd=root, capture_output=True, text=True).stdout
-    if not refs.strip():
-        return set()
-    found = subprocess.run(["git", "cat-file", "--batch-check=%(objectname) %(objecttype)"], cwd=root,
-                           input=refs, capture_output=True, text=True).stdout
-    return {line.split()[0] for line in found.splitlines() if line.endswith(" blob")}
+LAST_COMPOSED = Path(".dvc/tmp/uwdepth-composed-params")  # the blob id make params last wrote
+
+
+def _git(root: Path, *args: str, stdin: str | None = None) -> str:
+    done = subprocess.run(["git", *args], cwd=root, input=stdin, capture_output=True, text=True)
+    return done.stdout if done.returncode == 0 else ""
+
+
+def composed_blobs(root: Path) -> set[str]:
+    """Git blob ids of params.yaml as a composition wrote it: at HEAD, in every experiment commit
+    under refs/exps, and as make params last wrote it."""
+    refs = _git(root, "for-each-ref", "--format=%(objectname):params.yaml", "refs/exps")
+    found = _git(root, "cat-file", "--batch-check=%(objectname) %(objecttype)", stdin="HEAD:params.yaml\n" + refs)
+    blobs = {line.split()[0] for line in found.splitlines() if line.endswith(" blob")}
+    last = root / LAST_COMPOSED
+    return blobs | ({last.read_text().strip()} if last.is_file() else set())
 
 
 def hand_edited_keys(root: Path) -> list[str]:
-    """Keys of root/params.yaml that the coming composition would drop.
+    """Keys of root/params.yaml that a composition now would drop, where the file is not as some
+    composition wrote it (an edit to conf/ alone is not a hand edit: composing is what it needs).
 
-    Composes in a fresh process: here, DVC is in the middle of loading Hydra's plugins, and
-    composing in-process would load them again from inside themselves."""
+    Composes in a fresh process: inside `dvc exp run`, DVC is in the middle of loading Hydra's
+    plugins, and composing in-process would load them again from inside themselves."""
     params = root / "params.yaml"
     if not params.is_file() or not (root / "conf" / "config.yaml").is_file():
         return []
-    blob = subprocess.run(["git", "hash-object", str(params)], cwd=root, capture_output=True, text=True).stdout.strip()
-    if blob and blob in experiment_params_blobs(root):
+    if _git(root, "hash-object", str(params.resolve())).strip() in composed_blobs(root):
         return []
-    script = ("import json, sys; from pathlib import Path; from uwdepth.composition import hand_edits; "
+    script = ("import json; from pathlib import Path; from uwdepth.composition import hand_edits; "
               "print(json.dumps(hand_edits(Path('params.yaml'), Path('conf'), {})))")
     done = subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True, text=True)
     if done.returncode != 0:
@@ -113,8 +120,10 @@ def compose_params(root: Path, force: bool = False) -> str | None:
         return refusal(keys, "make params") + " (make params FORCE=1 drops them)"
     from dvc.utils.hydra import compose_and_dump
 
-    compose_and_dump(str(Path(root) / "params.yaml"), str((Path(root) / "conf").resolve()), None, "config",
-                     str(Path(root)), [])
+    params = Path(root) / "params.yaml"
+    compose_and_dump(str(params), str((Path(root) / "conf").resolve()), None, "config", str(Path(root)), [])
+    if (Path(root) / LAST_COMPOSED).parent.is_dir():
+        (Path(root) / LAST_COMPOSED).write_text(_git(Path(root), "hash-object", str(params.resolve())))
     return None
 
 

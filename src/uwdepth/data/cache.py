@@ -7,6 +7,8 @@ Layout of a cache folder::
     <split>/prior.npy        float16 [N,H,W]  ULAP u of the un-augmented frame
     <split>/scene.npy        int16 [N]        index into manifest["scenes"]
     train/twin.npy           uint8 [N,H,W,3]  in-air twin (when the data has one)
+    air/frames.npy           uint8 [N,H,W,3]  in-air scenes for the shared start alone (the embedded
+                                              twin rendered beside data that has none)
     train/homomorphic.npy    uint8 [V,N,H,W,3] pre-filtered copies, cutoffs in the manifest
     val/depth.npy            float32 [N,H,W]  ground truth in metres, 0 = none (when every val frame has
                                               it): the validation pass's metric; test depth stays out
@@ -18,6 +20,7 @@ preprocess can never leave a half-written entry that training would read.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,6 +187,21 @@ class Cache:
         return SplitCache(ids=self.manifest["splits"][split]["ids"], frames=load("frames.npy"),
                           prior=load("prior.npy"), scene=load("scene.npy"), twin=load("twin.npy"),
                           homomorphic=load("homomorphic.npy"), depth=load("depth.npy"))
+
+    def has_in_air(self) -> bool:
+        """Whether the in-air phase has frames: the training split's twin, or an air split."""
+        return bool(self.manifest["splits"]["train"]["twin"]) or self.has(layout.AIR_SPLIT)
+
+    def in_air(self) -> SplitCache:
+        """What the in-air phase trains on: the training split with its twin as the frames, or, where
+        the data has no twin, the air split (never homomorphic-filtered, either way)."""
+        train = self.split("train")
+        if train.twin is not None:
+            return dataclasses.replace(train, frames=train.twin, twin=None, homomorphic=None)
+        if self.has(layout.AIR_SPLIT):
+            return self.split(layout.AIR_SPLIT)
+        raise UwdepthError("in-air pretraining needs an in-air twin, which this dataset does not have "
+                           "(data.embedded_twin: true renders the benchmark's beside it)")
 
     def K(self, scene: str | int) -> np.ndarray:
         """Intrinsics [3,3] of a scene at the cache's resolution."""

@@ -32,6 +32,7 @@ MASK_SUFFIX = "_background.png"
 FLSEA_MASK_SUFFIX = "_skyMask.png"  # FLSea ships its sky masks beside the images
 IMAGE_EXTENSIONS = (".tiff", ".tif", ".png", ".jpg", ".jpeg")
 SPLITS = ("train", "val", "test")
+AIR_SPLIT = "air"  # in-air scenes for the shared start only (the embedded twin beside other data)
 
 
 @dataclass(frozen=True)
@@ -262,13 +263,16 @@ class Frame:
 
 @dataclass
 class Scene:
-    """A scene: frames in temporal order, its camera, and its in-air twin folder if any."""
+    """A scene: frames in temporal order, its camera, and its in-air twin folder if any. An
+    ``air_only`` scene is itself in air (the embedded twin rendered beside other data): it feeds
+    the shared start's in-air phase and no split that rows train or are scored on."""
 
     name: str
     root: Path
     intrinsics: Intrinsics
     frames: list[Frame] = field(default_factory=list)
     twin_root: Path | None = None
+    air_only: bool = False
 
     @property
     def has_depth(self) -> bool:
@@ -282,7 +286,7 @@ class Scene:
 
 
 def scan_scene(name: str, root: Path, intrinsics: Intrinsics, require_depth: bool,
-               twin_root: Path | None = None, every: int = 1) -> Scene:
+               twin_root: Path | None = None, every: int = 1, air_only: bool = False) -> Scene:
     """List and pair a scene folder's frames (<root>/imgs, depth, masks), sorted by stem; keep
     every ``every``-th (the scene's frame step)."""
     image_dir = root / IMAGE_DIR
@@ -312,14 +316,15 @@ def scan_scene(name: str, root: Path, intrinsics: Intrinsics, require_depth: boo
         if not mask.exists():
             mask = image_dir / f"{stem}{FLSEA_MASK_SUFFIX}"
         frames.append(Frame(name, stem, image, depths.get(stem), mask if mask.exists() else None))
-    return Scene(name=name, root=root, intrinsics=intrinsics, frames=frames, twin_root=twin_root)
+    return Scene(name=name, root=root, intrinsics=intrinsics, frames=frames, twin_root=twin_root, air_only=air_only)
 
 
 DATASET_FILE = "dataset.yaml"
 
 
 def write_dataset_index(raw_dir: Path, source: str, scenes: dict[str, dict]) -> None:
-    """Describe a raw folder. scenes: name -> {path, intrinsics (dict), twin (path|None), depth (bool)}."""
+    """Describe a raw folder. scenes: name -> {path, intrinsics (dict), twin (path|None), depth (bool),
+    and optionally role: air (an in-air scene for the shared start alone)}."""
     text = yaml.safe_dump({"source": source, "scenes": scenes}, sort_keys=False)
     (raw_dir / DATASET_FILE).write_text(text)
 
@@ -340,7 +345,8 @@ def load_dataset(raw_dir: str | Path) -> tuple[str, list[Scene]]:
         scenes.append(scan_scene(name, raw_dir / entry["path"],
                                  intrinsics_from_dict(entry["intrinsics"], f"{index} ({name})"),
                                  require_depth=bool(entry.get("depth")),
-                                 twin_root=raw_dir / twin if twin else None, every=_scan_step(entry)))
+                                 twin_root=raw_dir / twin if twin else None, every=_scan_step(entry),
+                                 air_only=entry.get("role") == AIR_SPLIT))
     return data.get("source", "unknown"), scenes
 
 
@@ -353,6 +359,8 @@ def _check_index_entry(index: Path, name, entry) -> None:
         raise UwdepthError(f"{index}: scene {str(name)[:40]!r} needs a relative path inside the folder and intrinsics")
     if entry.get("twin") is not None and not relative(entry["twin"]):
         raise UwdepthError(f"{index}: scene {str(name)[:40]!r}: twin must be a relative path inside the folder")
+    if entry.get("role") not in (None, AIR_SPLIT):
+        raise UwdepthError(f"{index}: scene {str(name)[:40]!r}: role must be {AIR_SPLIT} or absent")
     every = entry.get("every", 1)
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise UwdepthError(f"{index}: scene {str(name)[:40]!r}: every must be a whole number >= 1")
@@ -369,10 +377,14 @@ def split_scenes(scenes: list[Scene], test_frames: int, val_frames: int, train_o
                  min_train: int = 3) -> dict[str, list[str]]:
     """The paper's split, per scene: test = the last ``test_frames`` frames, val = the
     ``val_frames`` before them, train = the rest. Scenes in ``train_only`` (and scenes
-    without depth) go wholly to train. Returns split -> frame ids in temporal order."""
+    without depth) go wholly to train; air-only scenes wholly to ``air`` (a key present only
+    then). Returns split -> frame ids in temporal order."""
     split = {name: [] for name in SPLITS}
     for scene in scenes:
         ids = [f.id for f in scene.frames]
+        if scene.air_only:
+            split.setdefault(AIR_SPLIT, []).extend(ids)
+            continue
         if scene.name in train_only or not scene.has_depth:
             split["train"] += ids
             continue
@@ -390,8 +402,14 @@ def split_scenes(scenes: list[Scene], test_frames: int, val_frames: int, train_o
 
 
 def write_splits(split_dir: Path, split: dict[str, list[str]]) -> None:
-    for name in SPLITS:
+    for name in [*SPLITS, *([AIR_SPLIT] if AIR_SPLIT in split else [])]:
         (split_dir / f"{name}.txt").write_text("".join(f"{i}\n" for i in split[name]))
+
+
+def read_splits(split_dir: str | Path) -> dict[str, list[str]]:
+    """Every split list written by write_splits (air only where there is one)."""
+    names = [*SPLITS, *([AIR_SPLIT] if (Path(split_dir) / f"{AIR_SPLIT}.txt").exists() else [])]
+    return {name: read_split(split_dir, name) for name in names}
 
 
 def read_split(split_dir: str | Path, name: str) -> list[str]:

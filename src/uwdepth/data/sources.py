@@ -45,23 +45,51 @@ def build_synthetic(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True, 
     workers: scenes rendered side by side in separate processes. Each scene follows from its own
     seed alone, so the frames are byte for byte those of a one-process render."""
     specs = synthetic_scene_specs(cfg)
+    _render_all(_render_scene_files, specs, raw_dir, progress, workers)
+    index = {spec.name: {"path": str(Path("canyons") / spec.name / spec.name),
+                         "twin": str(Path("in_air") / spec.name / spec.name), "depth": True, "water": spec.water,
+                         "intrinsics": _synthetic_intrinsics(spec).to_dict()} for spec in specs}
+    layout.write_dataset_index(raw_dir, "synthetic", index)
+
+
+def add_embedded_twin(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True, workers: int = 1) -> None:
+    """Render the benchmark's in-air twin scenes (their in-air frames alone) beside the data already
+    in raw_dir, and add them to its index as air-only scenes: the shared start's in-air phase for
+    data that has no twin of its own."""
+    specs = synthetic_scene_specs(cfg)
+    _render_all(_render_air_files, specs, raw_dir, progress, workers)
+    index = yaml.safe_load((raw_dir / layout.DATASET_FILE).read_text())  # as the source's builder just wrote it
+    for spec in specs:
+        index["scenes"][f"in_air_{spec.name}"] = {"path": str(Path("in_air") / spec.name / spec.name), "twin": None,
+                                                  "depth": False, "role": layout.AIR_SPLIT,
+                                                  "intrinsics": _synthetic_intrinsics(spec).to_dict()}
+    layout.write_dataset_index(raw_dir, index["source"], index["scenes"])
+
+
+def _render_all(render, specs: list[synthetic.SceneSpec], raw_dir: Path, progress: bool, workers: int) -> None:
+    """render(spec, raw_dir) for every scene, in up to `workers` processes."""
     bar = tqdm(total=len(specs), desc="render", unit="scene", mininterval=2, disable=not progress)
     if workers > 1 and len(specs) > 1:
         context = multiprocessing.get_context("spawn")  # no forked copies of the parent's threads
         with ProcessPoolExecutor(min(workers, len(specs)), mp_context=context) as pool:
-            futures = [pool.submit(_render_scene_files, spec, raw_dir) for spec in specs]
+            futures = [pool.submit(render, spec, raw_dir) for spec in specs]
             for future in as_completed(futures):
                 future.result()
                 bar.update()
     else:
         for spec in specs:
-            _render_scene_files(spec, raw_dir)
+            render(spec, raw_dir)
             bar.update()
     bar.close()
-    index = {spec.name: {"path": str(Path("canyons") / spec.name / spec.name),
-                         "twin": str(Path("in_air") / spec.name / spec.name), "depth": True, "water": spec.water,
-                         "intrinsics": _synthetic_intrinsics(spec).to_dict()} for spec in specs}
-    layout.write_dataset_index(raw_dir, "synthetic", index)
+
+
+def _render_air_files(spec: synthetic.SceneSpec, raw_dir: Path) -> None:
+    """One scene's in-air frames alone, named as in the benchmark's twin."""
+    air = raw_dir / "in_air" / spec.name / spec.name
+    (air / layout.IMAGE_DIR).mkdir(parents=True)
+    for k, frame in enumerate(synthetic.render_scene(spec)):
+        layout.write_rgb(air / layout.IMAGE_DIR / f"{SYNTHETIC_TIMESTAMP0 + k * FRAME_PERIOD_US:017d}.tiff",
+                         frame.image_air)
 
 
 def _render_scene_files(spec: synthetic.SceneSpec, raw_dir: Path) -> None:
@@ -253,15 +281,20 @@ def iter_footage(source: Path, every: int = 1, max_frames: int | None = None, pr
 
 def build_raw(source: str, synthetic_cfg: SyntheticConfig, flsea_cfg: FlseaConfig, folder_cfg: FolderConfig,
               raw_dir: Path, download_dir: Path, progress: bool = True, train_size: tuple[int, int] = (96, 64),
-              target_px: float = 3.0, workers: int = 1) -> dict:
+              target_px: float = 3.0, workers: int = 1, embedded_twin: bool = False) -> dict:
     """Fill the empty folder raw_dir from the chosen source. Returns the motion measured for
     frame steps chosen automatically ({scene: measurement}; empty otherwise). workers: processes
-    rendering the embedded benchmark's scenes side by side."""
+    rendering the embedded benchmark's scenes side by side. embedded_twin: also render the
+    benchmark's in-air twin beside FLSea or footage (the benchmark has its own)."""
     if source == "synthetic":
         build_synthetic(synthetic_cfg, raw_dir, progress, workers)
         return {}
     if source == "flsea":
-        return build_flsea(flsea_cfg, raw_dir, download_dir, train_size, target_px)
-    if source == "folder":
-        return build_folder(folder_cfg, raw_dir, progress, train_size, target_px)
-    raise ValueError(f"unknown data source {source!r}")  # a new source without its branch here: a bug
+        motion = build_flsea(flsea_cfg, raw_dir, download_dir, train_size, target_px)
+    elif source == "folder":
+        motion = build_folder(folder_cfg, raw_dir, progress, train_size, target_px)
+    else:
+        raise ValueError(f"unknown data source {source!r}")  # a new source without its branch here: a bug
+    if embedded_twin:
+        add_embedded_twin(synthetic_cfg, raw_dir, progress, workers)
+    return motion

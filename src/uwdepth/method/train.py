@@ -97,17 +97,15 @@ class Batcher:
     """
 
     def __init__(self, split: SplitCache, Ks: dict[int, np.ndarray], frame_ids: tuple[int, ...],
-                 augment: AugmentConfig, use_twin: bool = False) -> None:
+                 augment: AugmentConfig, in_air: bool = False) -> None:
         self.split = split
-        self.images = split.twin if use_twin else split.frames
-        if self.images is None:
-            raise UwdepthError("in-air pretraining needs the in-air twin, which this dataset does not have")
+        self.images = split.frames
         self.samples = np.asarray(training_targets(split.ids, list(frame_ids[1:])), dtype=np.int64)
         if len(self.samples) == 0:
             raise UwdepthError("no training frame has all its temporal neighbours "
                                f"{list(frame_ids[1:])} in the same scene and split")
         self.augment = augment
-        self.homomorphic = augment.homomorphic if augment.homomorphic.enabled and not use_twin else None
+        self.homomorphic = augment.homomorphic if augment.homomorphic.enabled and not in_air else None
         if (self.homomorphic is not None and self.homomorphic.apply_to == "input_and_target"
                 and split.homomorphic is None):
             raise UwdepthError("augment.homomorphic.apply_to is input_and_target but the cache has no filtered "
@@ -260,8 +258,8 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
     opt = _Optimisation.build(run, device, world, init_from, networks)
     nets, params = opt.nets, opt.params
-    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
-                      run.augment, use_twin=run.use_twin)
+    batcher = Batcher(cache.in_air() if run.use_twin else cache.split("train"),
+                      {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids, run.augment, in_air=run.use_twin)
     fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True) + _code_fingerprint()
                                   + (_folder_fingerprint(init_from) if init_from is not None else ""))
     checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, fingerprint, writes=rank == 0)
