@@ -200,8 +200,15 @@ def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
     (tmp_path / "params.yaml").write_text(edited)
     assert "make params would drop" in compose_params(tmp_path)
     assert (tmp_path / "params.yaml").read_text() == edited
+    (tmp_path / ".dvc" / "tmp").mkdir(parents=True)
     assert compose_params(tmp_path, force=True) is None
     assert (tmp_path / "params.yaml").read_text() == (REPO / "params.yaml").read_text()
+    # An edit to conf/ alone is composed, also twice running: the file is as make params last wrote it.
+    config = tmp_path / "conf" / "config.yaml"
+    for lr in ("0.0003", "0.0004"):
+        config.write_text((REPO / "conf" / "config.yaml").read_text().replace("  lr_gamma: 0.1\n", f"  lr_gamma: {lr}\n"))
+        assert compose_params(tmp_path) is None
+        assert yaml.safe_load((tmp_path / "params.yaml").read_text())["train"]["lr_gamma"] == float(lr)
 
 
 def test_dvc_exp_run_plans_a_fresh_clone_and_refuses_to_drop_hand_edits(tmp_path):
@@ -228,6 +235,10 @@ def test_dvc_exp_run_plans_a_fresh_clone_and_refuses_to_drop_hand_edits(tmp_path
     assert "Running stage 'second'" in plan and not (work / "a.txt").exists()
     run_cmd(["dvc", "exp", "run", "-S", "train.steps=5"], work)
     run_cmd(["dvc", "exp", "run"], work)  # the previous experiment's params are not a hand edit
+    config = work / "conf" / "config.yaml"
+    config.write_text(config.read_text().replace("  lr_gamma: 0.1\n", "  lr_gamma: 0.5\n"))
+    run_cmd(["dvc", "exp", "run"], work)  # an edit to conf/ alone is what composing is for
+    assert yaml.safe_load((work / "params.yaml").read_text())["train"]["lr_gamma"] == 0.5
     edited = yaml.safe_load((work / "params.yaml").read_text())
     edited["train"]["steps"], edited["train"]["lr"] = 777, 0.5
     (work / "params.yaml").write_text(yaml.safe_dump(edited, sort_keys=False))
