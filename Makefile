@@ -53,4 +53,4 @@ clean:
 # params.yaml is composed from conf/ (as `dvc exp run` composes it): run after editing conf/.
 # It refuses to drop hand edits made to params.yaml; FORCE=1 drops them.
 params: setup
-	$(BIN)/python -m uwdepth.exp_run --compose $(if $(FORCE),--force)
+	$(BIN)/python -m uwdepth.tools.exp_run --compose $(if $(FORCE),--force)

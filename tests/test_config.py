@@ -180,11 +180,12 @@ def test_hand_edits_to_params_yaml_are_named_before_an_experiment_drops_them(tmp
 
 
 def test_the_exp_run_guard_reads_dvc_s_command_line():
-    from uwdepth.exp_run import in_exp_run, refusal
+    from uwdepth.tools.exp_run import exp_run_args, refusal
 
-    assert in_exp_run(["dvc", "exp", "run", "-S", "train.steps=5"]) and in_exp_run(["dvc", "-q", "exp", "run"])
-    assert not in_exp_run(["dvc", "exp", "run", "--no-hydra"]) and not in_exp_run(["dvc", "repro"])
-    assert not in_exp_run(["-c"]) and not in_exp_run(["dvc", "exp", "show"])
+    assert exp_run_args(["dvc", "exp", "run", "-S", "train.steps=5", "--dry"]).set_param == ["train.steps=5"]
+    assert exp_run_args(["dvc", "-q", "experiments", "run"]) is not None  # DVC's alias
+    assert exp_run_args(["dvc", "exp", "run", "--no-hydra"]) is None and exp_run_args(["dvc", "repro"]) is None
+    assert exp_run_args(["stages/train.py"]) is None and exp_run_args(["dvc", "exp", "show"]) is None
     line = refusal([f"k{i}" for i in range(8)])
     assert "\n" not in line and "k5 and 2 more" in line and "git checkout params.yaml" in line
 
@@ -192,7 +193,7 @@ def test_the_exp_run_guard_reads_dvc_s_command_line():
 def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
     import shutil
 
-    from uwdepth.exp_run import compose_params
+    from uwdepth.tools.exp_run import compose_params
 
     shutil.copytree(REPO / "conf", tmp_path / "conf")
     shutil.copy(REPO / "params.yaml", tmp_path / "params.yaml")
@@ -200,8 +201,7 @@ def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
     (tmp_path / "params.yaml").write_text(edited)
     assert "make params would drop" in compose_params(tmp_path)
     assert (tmp_path / "params.yaml").read_text() == edited
-    (tmp_path / ".dvc" / "tmp").mkdir(parents=True)
-    assert compose_params(tmp_path, force=True) is None
+    assert compose_params(tmp_path, force=True) is None  # records what it wrote, in .dvc/tmp (made if missing)
     assert (tmp_path / "params.yaml").read_text() == (REPO / "params.yaml").read_text()
     # An edit to conf/ alone is composed, also twice running: the file is as make params last wrote it.
     config = tmp_path / "conf" / "config.yaml"
@@ -213,8 +213,9 @@ def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
 
 def test_dvc_exp_run_plans_a_fresh_clone_and_refuses_to_drop_hand_edits(tmp_path):
     """Through DVC itself: `dvc exp run --dry` prints every stage before any input exists; a hand
-    edit stops `dvc exp run` before params.yaml is composed again, and stays; the composed file, and
-    the params an earlier experiment left in the workspace, run as usual."""
+    edit stops `dvc exp run` before params.yaml is composed again, and stays; the composed file, the
+    params an earlier experiment left in the workspace, what this run's -S compose, and edits to
+    conf/ alone run as usual."""
     import shutil
 
     from conftest import run_cmd
@@ -231,10 +232,15 @@ def test_dvc_exp_run_plans_a_fresh_clone_and_refuses_to_drop_hand_edits(tmp_path
                  ["git", "config", "user.name", "ci"], ["dvc", "init", "-q"],
                  ["dvc", "config", "hydra.enabled", "true"], ["git", "add", "-A"], ["git", "commit", "-qm", "i"]):
         run_cmd(args, work)
-    plan = run_cmd(["dvc", "exp", "run", "--dry"], work)
+    plan = run_cmd(["dvc", "experiments", "run", "--dry"], work)  # DVC's alias of exp
     assert "Running stage 'second'" in plan and not (work / "a.txt").exists()
     run_cmd(["dvc", "exp", "run", "-S", "train.steps=5"], work)
     run_cmd(["dvc", "exp", "run"], work)  # the previous experiment's params are not a hand edit
+    # params.yaml as a run left it that failed before DVC kept it: the same run again composes it
+    from dvc.utils.hydra import compose_and_dump
+
+    compose_and_dump(str(work / "params.yaml"), str(work / "conf"), None, "config", str(work), ["train.steps=6"])
+    run_cmd(["dvc", "exp", "run", "-S", "train.steps=6"], work)
     config = work / "conf" / "config.yaml"
     config.write_text(config.read_text().replace("  lr_gamma: 0.1\n", "  lr_gamma: 0.5\n"))
     run_cmd(["dvc", "exp", "run"], work)  # an edit to conf/ alone is what composing is for

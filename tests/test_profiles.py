@@ -72,6 +72,12 @@ def test_the_readme_profiles(tmp_path):
     footage = parse_params(compose(tmp_path, ["data=folder", "data.folder.path=/dives/dive.mp4",
                                               "data.folder.intrinsics=/dives/camera.yaml"]))
     assert footage.data.folder.every == "auto" and footage.model.width == 0.25
+    # one model of the dive: the full row as Table I's rows define it, one seed, from the rendered twin
+    paper_rows = parse_params(compose(tmp_path, []))
+    assert list(footage.ablations) == ["full"] and footage.ablations["full"] == paper_rows.ablations["full"]
+    assert footage.train.seeds == [0] and footage.data.embedded_twin and footage.pretrain.enabled
+    every_row = parse_params(compose(tmp_path, ["data=folder", "rows=paper"]))
+    assert list(every_row.ablations) == list(paper_rows.ablations)
     gpu = parse_params(compose(tmp_path, ["data=flsea", "data.flsea.root=/data/FLSea-VI", "model=paper",
                                           "hardware=gpu"]))
     assert gpu.train.device == "cuda"

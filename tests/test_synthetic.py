@@ -72,3 +72,16 @@ def test_scenes_rendered_side_by_side_are_byte_for_byte_a_one_process_render(tmp
         (tmp_path / str(workers)).mkdir()
         sources.build_synthetic(cfg, tmp_path / str(workers), progress=False, workers=workers)
     assert tree(tmp_path / "1") == tree(tmp_path / "2")
+
+
+def test_the_march_gives_the_plain_marchs_frames_bit_for_bit(monkeypatch):
+    """Bracketing every ray first and bisecting all brackets together changes no ray's arithmetic."""
+    from uwdepth.tools.bench.reference import plain_march
+
+    spec = synthetic.SceneSpec("s", seed=5, frames=3, width=64, height=40, water="green", speed=0.25,
+                               vehicle_light=True)
+    fast = list(synthetic.render_scene(spec))
+    monkeypatch.setattr(synthetic, "march", plain_march)
+    for a, b in zip(fast, synthetic.render_scene(spec)):
+        assert np.array_equal(a.image, b.image) and np.array_equal(a.image_air, b.image_air)
+        assert np.array_equal(a.depth, b.depth) and np.array_equal(a.background, b.background)

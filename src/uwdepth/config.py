@@ -272,7 +272,7 @@ class Params:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    # The rows are the experiment, not a default: conf/config.yaml lists them, and nothing here repeats them.
+    # The rows are the experiment, not a default: conf/rows/ lists them, and nothing here repeats them.
     ablations: dict[str, AblationRow] = field(default_factory=dict, metadata={"names": True})
     uwnet: UwnetConfig = field(default_factory=UwnetConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)

@@ -60,6 +60,9 @@ def add_embedded_twin(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True
     _render_all(_render_air_files, specs, raw_dir, progress, workers)
     index = yaml.safe_load((raw_dir / layout.DATASET_FILE).read_text())  # as the source's builder just wrote it
     for spec in specs:
+        if f"in_air_{spec.name}" in index["scenes"]:
+            raise UwdepthError(f"data: a scene is already named in_air_{spec.name}, the name of the benchmark's "
+                               "in-air twin scene (data.embedded_twin); rename the footage")
         index["scenes"][f"in_air_{spec.name}"] = {"path": str(Path("in_air") / spec.name / spec.name), "twin": None,
                                                   "depth": False, "role": layout.AIR_SPLIT,
                                                   "intrinsics": _synthetic_intrinsics(spec).to_dict()}

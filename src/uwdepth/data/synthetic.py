@@ -218,35 +218,42 @@ def camera_path(rng: np.random.Generator, canyon: Canyon, frames: int, speed: fl
 # ---------------------------------------------------------------- ray marching
 def march(canyon: Canyon, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """Distance along each unit ray to the heightfield, np.inf when nothing is hit
-    within MAX_RANGE_M. origin: [3]; dirs: [N,3] unit vectors. Returns [N]."""
+    within MAX_RANGE_M. origin: [3]; dirs: [N,3] unit vectors. Returns [N].
+
+    Sphere-tracing-like steps bracket each ray's first crossing; the brackets of all rays are then
+    bisected together, in one lookup per halving rather than one per step that found a crossing.
+    Every ray's arithmetic is the same either way, so the distances are too."""
     n = len(dirs)
-    t = np.full(n, 0.05)
     hit = np.full(n, np.inf)
-    active = np.arange(n)
+    active, t, d = np.arange(n), np.full(n, 0.05), dirs  # the rays still marching, their t and directions
     last_step = np.zeros(n)
     top = float(canyon.height.max())
+    crossed, lows, highs = [], [], []
     for _ in range(160):
         if active.size == 0:
             break
-        p = origin + t[active, None] * dirs[active]
+        p = origin + t[:, None] * d
         above = p[:, 2] - canyon.sample(canyon.height, p[:, 0], p[:, 1])
         inside = above <= 0
-        if inside.any():  # bracketed a crossing: bisect between the last step and this one
-            idx = active[inside]
-            lo, hi = t[idx] - last_step[inside], t[idx]
-            for _ in range(8):
-                mid = 0.5 * (lo + hi)
-                q = origin + mid[:, None] * dirs[idx]
-                below = q[:, 2] <= canyon.sample(canyon.height, q[:, 0], q[:, 1])
-                hi = np.where(below, mid, hi)
-                lo = np.where(below, lo, mid)
-            hit[idx] = hi
+        if inside.any():  # bracketed a crossing between the last step and this one
+            crossed.append(active[inside])
+            lows.append(t[inside] - last_step[inside])
+            highs.append(t[inside])
         step = np.maximum(0.3 * above, 0.01)
-        escaped = (t[active] > MAX_RANGE_M) | ((dirs[active, 2] > 0) & (p[:, 2] > top))
+        escaped = (t > MAX_RANGE_M) | ((d[:, 2] > 0) & (p[:, 2] > top))
         keep = ~inside & ~escaped
-        t[active] += step
         last_step = step[keep]
-        active = active[keep]
+        active, t, d = active[keep], (t + step)[keep], d[keep]
+    if crossed:
+        idx, lo, hi = np.concatenate(crossed), np.concatenate(lows), np.concatenate(highs)
+        ray = dirs[idx]
+        for _ in range(8):
+            mid = 0.5 * (lo + hi)
+            q = origin + mid[:, None] * ray
+            below = q[:, 2] <= canyon.sample(canyon.height, q[:, 0], q[:, 1])
+            hi = np.where(below, mid, hi)
+            lo = np.where(below, lo, mid)
+        hit[idx] = hi
     return np.where(hit <= MAX_RANGE_M, hit, np.inf)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from uwdepth.config import ModelConfig
+from uwdepth.config import ModelConfig, SyntheticConfig
 from uwdepth.tools.bench import measure
 from uwdepth.tools.bench.markdown import bench_markdown
 from uwdepth.tools.bench.pipeline import bench_dvc, bench_end_to_end
@@ -96,6 +96,8 @@ def measure_all(tiny: bool, paper_size: bool, previous: dict, against: str = BEF
         results["processes"] = measure.bench_processes()
     results["train_paper"]["peak_rss_mb"] = measure.peak_rss_per_side("paper", *counted_size, paper_batch)
     results["data"] = measure.bench_data(*size, 8, rounds)
+    results["rendering"] = measure.bench_rendering(
+        SyntheticConfig(scenes=2, frames=3, width=64, height=40) if tiny else SyntheticConfig())
     results["data"]["loader_vs_training"] = (results["data"]["loader_frames_per_s"]
                                              / results["train_default"]["project_frames_per_s"])
     with tempfile.TemporaryDirectory() as tmp:

@@ -23,6 +23,7 @@ def bench_markdown(results: dict) -> str:
     lines += _training_rows(results)
     lines += _speedup_rows(results)
     lines += _data_and_inference_rows(results["data"], results["inference"])
+    lines += _rendering_row(results.get("rendering", {}))
     lines += _pipeline_rows(results["dvc"], results["end_to_end"])
     lines += _paper_size_rows(results.get("paper_640x480"), results["train_paper"])
     if "gpu" in results:
@@ -97,8 +98,9 @@ def _lever_rows(levers: dict | None, processes: dict | None) -> list[str]:
             lines.append(f"| {name} | {lever['seconds']:.3f} vs {levers['step']['seconds']:.3f} | "
                          f"{lever['speedup']:.2f}x | {lever['loss_diff']:.1e} | {verdict} |")
     if levers.get("compile_first_call_s") is not None:
-        lines.append(f"| (compiling the loss) | first call {levers['compile_first_call_s']:.0f} s, a cold cache "
-                     f"({levers['inductor_cache']}) | | | |")
+        lines.append(f"| (compiling the loss) | first call {levers['compile_first_call_s']:.0f} s, with the on-disk "
+                     f"cache ({levers['inductor_cache']}) as earlier runs on this machine left it (cold: a minute "
+                     "or more) | | | |")
     if processes:
         cores = processes["cores"]
         lines.append(f"| three seeds as 3 processes x 1 thread vs one process x {cores} threads | "
@@ -107,6 +109,17 @@ def _lever_rows(levers: dict | None, processes: dict | None) -> list[str]:
                      f"{processes['three_processes_1_thread_frames_per_s'] / processes[f'one_process_{cores}_threads_frames_per_s']:.2f}x "
                      "| 0 | kept: a train stage runs its seeds side by side |")
     return lines
+
+
+def _rendering_row(render: dict) -> list[str]:
+    if not render:
+        return []
+    same = "the same sha256 over every file" if render["identical"] else "FILES DIFFER"
+    return [f"| rendering the embedded benchmark ({render['scenes']} scenes x {render['frames']} frames, "
+            f"{render['size'][0]}x{render['size'][1]}), as download_split does ({render['workers']} processes) vs "
+            f"the first renderer (one process, plain march) | {render['project_s']:.1f} vs {render['plain_s']:.1f} s = "
+            f"**{render['speedup']:.2f}x**; {same} | "
+            f"{_target(render['speedup'], 2) if render['identical'] else 'NOT met (frames differ)'} |"]
 
 
 def _data_and_inference_rows(data: dict, inference: dict) -> list[str]:

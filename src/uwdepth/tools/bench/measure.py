@@ -3,23 +3,25 @@ this one process, alternating, so that machine drift cancels."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig
+from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig, SyntheticConfig
 from uwdepth.data import augment
 from uwdepth.method.train import Batcher, training_losses
 from uwdepth.models.build import build_networks
-from uwdepth.tools.bench.reference import reference_losses, straightforward_homomorphic
+from uwdepth.tools.bench.reference import plain_march, reference_losses, straightforward_homomorphic
 
 # The loss every training measurement runs: the full method at the paper's 25x25 LVW window.
 BENCH_LOSS = LossConfig(automask=True, lvw=LvwConfig(enabled=True), corr=CorrConfig(enabled=True))
@@ -237,6 +239,41 @@ def bench_data(height: int, width: int, batch_size: int, rounds: int) -> dict:
             "homomorphic_straightforward_frames_per_s": 1 / seconds["straightforward"],
             "homomorphic_speedup": seconds["straightforward"] / seconds["project"],
             "homomorphic_max_abs_diff_uint8": max_diff, "loader_frames_per_s": batch_size / loader}
+
+
+def _tree_sha256(folder: Path) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(folder.rglob("*")):
+        if path.is_file():
+            digest.update(str(path.relative_to(folder)).encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def bench_rendering(cfg: SyntheticConfig) -> dict:
+    """The embedded benchmark rendered as download_split renders it (scenes in as many processes as
+    this process may use, the bracket-then-bisect march) against the first renderer (one process,
+    plain_march), and whether every file written is byte for byte the same."""
+    from unittest import mock
+
+    from uwdepth.data import sources, synthetic
+
+    workers = len(os.sched_getaffinity(0))
+    seconds, digests = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for side in ("plain", "project"):
+            raw = Path(tmp) / side
+            raw.mkdir()
+            start = time.perf_counter()
+            if side == "plain":
+                with mock.patch.object(synthetic, "march", plain_march):
+                    sources.build_synthetic(cfg, raw, progress=False, workers=1)
+            else:
+                sources.build_synthetic(cfg, raw, progress=False, workers=workers)
+            seconds[side] = time.perf_counter() - start
+            digests[side] = _tree_sha256(raw)
+    return {"scenes": cfg.scenes, "frames": cfg.frames, "size": [cfg.width, cfg.height], "workers": workers,
+            "plain_s": seconds["plain"], "project_s": seconds["project"],
+            "speedup": seconds["plain"] / seconds["project"], "identical": digests["plain"] == digests["project"]}
 
 
 def bench_inference(model: ModelConfig, height: int, width: int, rounds: int, workdir: Path) -> dict:

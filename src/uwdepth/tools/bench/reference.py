@@ -1,8 +1,10 @@
-"""The benchmark's references: the training loss and the homomorphic filter written the plain way.
+"""The benchmark's references: the training loss, the homomorphic filter and the renderer's ray
+march written the plain way.
 
 The project's fast paths are timed against these and must agree with them (tests/test_bench.py,
-tests/test_losses.py): a loop over scales and sources, one pose-net call per source, separate SSIM
-pools, the filter rebuilt on every call.
+tests/test_losses.py, tests/test_synthetic.py): a loop over scales and sources, one pose-net call
+per source, separate SSIM pools, the filter rebuilt on every call, each crossing bisected in the
+step that found it.
 """
 
 from __future__ import annotations
@@ -125,3 +127,39 @@ def straightforward_homomorphic(rgb: np.ndarray, cutoff: float, order: int = 2) 
     filtered = np.real(np.fft.ifft2(np.fft.ifftshift(spectrum * H)))
     yuv[..., 0] = np.clip((np.exp(filtered) - augment.LOG_EPS) * 255.0, 0, 255)
     return cv2.cvtColor(np.round(yuv).astype(np.uint8), cv2.COLOR_YUV2RGB)
+
+
+def plain_march(canyon, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """synthetic.march as first written: every ray gathered from the full arrays at each step, and
+    each step's crossings bisected there and then. origin: [3]; dirs: [N,3]. Returns [N]."""
+    from uwdepth.data.synthetic import MAX_RANGE_M
+
+    n = len(dirs)
+    t = np.full(n, 0.05)
+    hit = np.full(n, np.inf)
+    active = np.arange(n)
+    last_step = np.zeros(n)
+    top = float(canyon.height.max())
+    for _ in range(160):
+        if active.size == 0:
+            break
+        p = origin + t[active, None] * dirs[active]
+        above = p[:, 2] - canyon.sample(canyon.height, p[:, 0], p[:, 1])
+        inside = above <= 0
+        if inside.any():
+            idx = active[inside]
+            lo, hi = t[idx] - last_step[inside], t[idx]
+            for _ in range(8):
+                mid = 0.5 * (lo + hi)
+                q = origin + mid[:, None] * dirs[idx]
+                below = q[:, 2] <= canyon.sample(canyon.height, q[:, 0], q[:, 1])
+                hi = np.where(below, mid, hi)
+                lo = np.where(below, lo, mid)
+            hit[idx] = hi
+        step = np.maximum(0.3 * above, 0.01)
+        escaped = (t[active] > MAX_RANGE_M) | ((dirs[active, 2] > 0) & (p[:, 2] > top))
+        keep = ~inside & ~escaped
+        t[active] += step
+        last_step = step[keep]
+        active = active[keep]
+    return np.where(hit <= MAX_RANGE_M, hit, np.inf)
