@@ -75,14 +75,15 @@ def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
 
 
 def test_own_footage_from_video_to_metric_point_clouds(tmp_path):
-    """Render a dive, encode it as a video, import it with every: auto, train a few steps, and
-    predict with a range CSV: the point clouds carry the CSV's range."""
+    """Render a dive, encode it as a video, import it with every: auto (and the benchmark's in-air
+    twin beside it), train a few steps, and predict with a range CSV: the point clouds carry the
+    CSV's range."""
     video, camera, rendered = render_dive(tmp_path)
     work, _ = make_project(tmp_path / "p", {
-        "data": {"source": "folder", "val_frames": 0, "train_only_scenes": [],
+        "data": {"source": "folder", "val_frames": 0, "train_only_scenes": [], "embedded_twin": True,
                  "folder": {"path": str(video), "intrinsics": str(camera), "every": "auto"}},
         "preprocess": {"width": 64, "height": 32}})
-    run_cmd(["dvc", "repro", "train@baseline"], work, env_extra=ENV)
+    run_cmd(["dvc", "repro", "train@baseline"], work, env_extra=ENV)  # its start: in air on the rendered twin
     chosen = json.loads((work / "reports" / "data.json").read_text())["frame_step"]["dive"]
     assert chosen["chosen"] > 1 and chosen["flow_px_by_step"]["1"] < chosen["target_px"]  # a slow camera
 
