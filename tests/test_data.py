@@ -152,13 +152,19 @@ def test_intrinsics_refused(content, message):
         layout.intrinsics_from_dict(content, "cam.yaml")
 
 
-def test_folder_source_from_video(tmp_path):
-    video = tmp_path / "dive.avi"
+def _grey_video(folder: Path) -> Path:
+    """folder/dive.avi: six flat 64x40 frames growing brighter, and folder/cam.yaml for a 640x400 camera."""
+    video = folder / "dive.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 40))
     for k in range(6):
         writer.write(np.full((40, 64, 3), 20 * k, np.uint8))
     writer.release()
-    (tmp_path / "cam.yaml").write_text("width: 640\nheight: 400\nfx: 500\nfy: 500\ncx: 320\ncy: 200\n")
+    (folder / "cam.yaml").write_text("width: 640\nheight: 400\nfx: 500\nfy: 500\ncx: 320\ncy: 200\n")
+    return video
+
+
+def test_folder_source_from_video(tmp_path):
+    video = _grey_video(tmp_path)
     raw = tmp_path / "raw"
     raw.mkdir()
     sources.build_folder(FolderConfig(path=str(video), intrinsics=str(tmp_path / "cam.yaml"), every=2), raw)
@@ -322,12 +328,7 @@ def test_footage_with_the_embedded_twin_pretrains_in_air_on_the_benchmarks_scene
     from uwdepth.data.cache import Cache, build_cache
     from uwdepth.method.train import Batcher
 
-    video = tmp_path / "dive.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 40))
-    for k in range(6):
-        writer.write(np.full((40, 64, 3), 20 * k, np.uint8))
-    writer.release()
-    (tmp_path / "cam.yaml").write_text("width: 640\nheight: 400\nfx: 500\nfy: 500\ncx: 320\ncy: 200\n")
+    video = _grey_video(tmp_path)
     raw = tmp_path / "raw"
     raw.mkdir()
     twin_cfg = SyntheticConfig(scenes=2, frames=5, width=64, height=40)

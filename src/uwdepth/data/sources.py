@@ -39,6 +39,16 @@ def synthetic_scene_specs(cfg: SyntheticConfig) -> list[synthetic.SceneSpec]:
     ]
 
 
+def _twin_path(spec: synthetic.SceneSpec) -> Path:
+    """Where a scene's in-air twin sits inside the raw folder."""
+    return Path("in_air") / spec.name / spec.name
+
+
+def _stem(k: int) -> str:
+    """Frame k's file stem: a 17-digit microsecond timestamp at 20 frames per second, like FLSea's."""
+    return f"{SYNTHETIC_TIMESTAMP0 + k * FRAME_PERIOD_US:017d}"
+
+
 def build_synthetic(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True, workers: int = 1) -> None:
     """Render every scene and its in-air twin into raw_dir (FLSea layout plus masks and poses).
 
@@ -47,7 +57,7 @@ def build_synthetic(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True, 
     specs = synthetic_scene_specs(cfg)
     _render_all(_render_scene_files, specs, raw_dir, progress, workers)
     index = {spec.name: {"path": str(Path("canyons") / spec.name / spec.name),
-                         "twin": str(Path("in_air") / spec.name / spec.name), "depth": True, "water": spec.water,
+                         "twin": str(_twin_path(spec)), "depth": True, "water": spec.water,
                          "intrinsics": _synthetic_intrinsics(spec).to_dict()} for spec in specs}
     layout.write_dataset_index(raw_dir, "synthetic", index)
 
@@ -63,7 +73,7 @@ def add_embedded_twin(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True
         if f"in_air_{spec.name}" in index["scenes"]:
             raise UwdepthError(f"data: a scene is already named in_air_{spec.name}, the name of the benchmark's "
                                "in-air twin scene (data.embedded_twin); rename the footage")
-        index["scenes"][f"in_air_{spec.name}"] = {"path": str(Path("in_air") / spec.name / spec.name), "twin": None,
+        index["scenes"][f"in_air_{spec.name}"] = {"path": str(_twin_path(spec)), "twin": None,
                                                   "depth": False, "role": layout.AIR_SPLIT,
                                                   "intrinsics": _synthetic_intrinsics(spec).to_dict()}
     layout.write_dataset_index(raw_dir, index["source"], index["scenes"])
@@ -88,22 +98,21 @@ def _render_all(render, specs: list[synthetic.SceneSpec], raw_dir: Path, progres
 
 def _render_air_files(spec: synthetic.SceneSpec, raw_dir: Path) -> None:
     """One scene's in-air frames alone, named as in the benchmark's twin."""
-    air = raw_dir / "in_air" / spec.name / spec.name
+    air = raw_dir / _twin_path(spec)
     (air / layout.IMAGE_DIR).mkdir(parents=True)
     for k, frame in enumerate(synthetic.render_scene(spec)):
-        layout.write_rgb(air / layout.IMAGE_DIR / f"{SYNTHETIC_TIMESTAMP0 + k * FRAME_PERIOD_US:017d}.tiff",
-                         frame.image_air)
+        layout.write_rgb(air / layout.IMAGE_DIR / f"{_stem(k)}.tiff", frame.image_air)
 
 
 def _render_scene_files(spec: synthetic.SceneSpec, raw_dir: Path) -> None:
     """One scene's frames, depth maps, masks, poses and intrinsics, and its in-air twin's frames."""
     root = raw_dir / "canyons" / spec.name / spec.name
-    air = raw_dir / "in_air" / spec.name / spec.name
+    air = raw_dir / _twin_path(spec)
     for folder in (root / layout.IMAGE_DIR, root / layout.DEPTH_DIR, root / layout.MASK_DIR, air / layout.IMAGE_DIR):
         folder.mkdir(parents=True)
     pose_lines = []
     for k, frame in enumerate(synthetic.render_scene(spec)):
-        stem = f"{SYNTHETIC_TIMESTAMP0 + k * FRAME_PERIOD_US:017d}"
+        stem = _stem(k)
         layout.write_rgb(root / layout.IMAGE_DIR / f"{stem}.tiff", frame.image)
         layout.write_depth(root / layout.DEPTH_DIR / f"{stem}{layout.DEPTH_SUFFIX}", frame.depth)
         layout.write_mask(root / layout.MASK_DIR / f"{stem}{layout.MASK_SUFFIX}", frame.background)
