@@ -185,3 +185,63 @@ def test_count_parameters():
     assert count_parameters(layer) == 16
     layer.bias.requires_grad_(False)
     assert count_parameters(layer, trainable_only=True) == 12
+
+
+# ---------------------------------------------------------------- the small-map convolution
+def _conv_grads(conv: torch.nn.Conv2d, x: torch.Tensor, grad_out: torch.Tensor):
+    x = x.clone().requires_grad_()
+    conv.zero_grad(set_to_none=True)
+    out = conv(x)
+    out.backward(grad_out)
+    return out.detach(), x.grad, conv.weight.grad, None if conv.bias is None else conv.bias.grad
+
+
+@pytest.mark.parametrize("stride,padding,bias,channels_last", [(1, 1, False, False), (2, 1, True, False),
+                                                                (1, 0, True, True)])
+def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(stride, padding, bias, channels_last):
+    from uwdepth.models.conv import Conv2d, prefers_matmul_weight_grad
+
+    torch.manual_seed(0)
+    fast = Conv2d(128, 64, 3, stride=stride, padding=padding, bias=bias)
+    plain = torch.nn.Conv2d(128, 64, 3, stride=stride, padding=padding, bias=bias)
+    plain.load_state_dict(fast.state_dict())
+    x = torch.randn(2, 128, 3, 4)
+    if channels_last:
+        x = x.to(memory_format=torch.channels_last)
+        fast.to(memory_format=torch.channels_last)
+        plain.to(memory_format=torch.channels_last)
+    out_hw = plain(x).shape[-2:]
+    assert prefers_matmul_weight_grad(x.shape, fast.weight.shape, out_hw)  # this shape takes the new route
+    assert fast._matmul_backward(x)
+    grad_out = torch.randn(2, 64, *out_hw)
+    for got, want in zip(_conv_grads(fast, x, grad_out), _conv_grads(plain, x, grad_out)):
+        if want is not None:
+            torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5 * float(want.abs().max()))
+
+
+def test_large_maps_inference_and_the_default_networks_keep_nn_conv2d():
+    from uwdepth.models.conv import Conv2d
+
+    conv = Conv2d(16, 16, 3, padding=1)
+    assert not conv._matmul_backward(torch.randn(8, 16, 32, 48))  # many positions: oneDNN's gradient
+    small = torch.randn(1, 16, 2, 2)
+    with torch.no_grad():
+        assert not Conv2d(512, 16, 3, padding=1)._matmul_backward(small)
+    # The default networks (width 0.25, 96x64, batch 8) never take it, so their training is unchanged.
+    taken = []
+    net = DepthNet("resnet18", "monodepth2", width=0.25)
+    pose = PoseNet(18, width=0.25)
+    for module in list(net.modules()) + list(pose.modules()):
+        if isinstance(module, Conv2d):
+            module.register_forward_hook(lambda m, args, out: taken.append(m._matmul_backward(args[0])))
+    net(torch.rand(8, 3, 64, 96))
+    pose(torch.rand(8, 6, 64, 96))
+    assert taken and not any(taken)
+    # At full width the last stage's 512-channel 2x3 maps do.
+    taken.clear()
+    wide = DepthNet("resnet18", "monodepth2", width=1.0)
+    for module in wide.modules():
+        if isinstance(module, Conv2d):
+            module.register_forward_hook(lambda m, args, out: taken.append(m._matmul_backward(args[0])))
+    wide(torch.rand(8, 3, 64, 96))
+    assert sum(taken) >= 3

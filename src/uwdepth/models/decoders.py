@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .conv import Conv2d
 from .resnet import scale_channels
 
 # Decoder channels per output stride (/1, /2, /4, /8, /16) at width 1.
@@ -47,7 +48,7 @@ class Conv3x3(nn.Module):
     def __init__(self, in_channels: int, out_channels: int, use_reflection: bool = True) -> None:
         super().__init__()
         self.use_reflection = use_reflection
-        self.conv = nn.Conv2d(int(in_channels), int(out_channels), kernel_size=3)
+        self.conv = Conv2d(int(in_channels), int(out_channels), kernel_size=3)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.use_reflection:
@@ -199,7 +200,7 @@ class AttentionModule(nn.Module):
         super().__init__()
         fused_channels = deep_channels + skip_channels
         self.ca = SqueezeExcitation(fused_channels)
-        self.conv_se = nn.Conv2d(fused_channels, out_channels, kernel_size=3, padding=1)
+        self.conv_se = Conv2d(fused_channels, out_channels, kernel_size=3, padding=1)
         self.relu = nn.ReLU(inplace=True)
 
     def forward(self, deep: torch.Tensor, skips: Sequence[torch.Tensor]) -> torch.Tensor:

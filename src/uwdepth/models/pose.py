@@ -7,6 +7,7 @@ from typing import List, Sequence, Tuple, Union
 import torch
 from torch import nn
 
+from .conv import Conv2d
 from .resnet import scale_channels
 
 # Hidden channels of the pose head at width 1.
@@ -61,10 +62,10 @@ class PoseDecoder(nn.Module):
         self.hidden_channels = hidden
         self.net = nn.ModuleList(
             [
-                nn.Conv2d(self.num_ch_enc[-1], hidden, kernel_size=1),
-                nn.Conv2d(num_input_features * hidden, hidden, kernel_size=3, padding=1),
-                nn.Conv2d(hidden, hidden, kernel_size=3, padding=1),
-                nn.Conv2d(hidden, 6 * num_frames_to_predict_for, kernel_size=1),
+                Conv2d(self.num_ch_enc[-1], hidden, kernel_size=1),
+                Conv2d(num_input_features * hidden, hidden, kernel_size=3, padding=1),
+                Conv2d(hidden, hidden, kernel_size=3, padding=1),
+                Conv2d(hidden, 6 * num_frames_to_predict_for, kernel_size=1),
             ]
         )
         self.relu = nn.ReLU()

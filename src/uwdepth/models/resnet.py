@@ -18,6 +18,8 @@ from typing import List, Sequence
 import torch
 from torch import nn
 
+from .conv import Conv2d
+
 # Monodepth2 normalises with a single scalar mean/std for all channels rather
 # than the per-channel ImageNet statistics; matching it keeps published
 # weights usable.
@@ -82,12 +84,12 @@ def init_conv_bn(module: nn.Module) -> None:
 
 def conv3x3(in_channels: int, out_channels: int, stride: int = 1) -> nn.Conv2d:
     """Bias-free 3x3 convolution with zero padding, as in ResNet."""
-    return nn.Conv2d(in_channels, out_channels, kernel_size=3, stride=stride, padding=1, bias=False)
+    return Conv2d(in_channels, out_channels, kernel_size=3, stride=stride, padding=1, bias=False)
 
 
 def conv1x1(in_channels: int, out_channels: int, stride: int = 1) -> nn.Conv2d:
     """Bias-free 1x1 convolution, used for projections and shortcuts."""
-    return nn.Conv2d(in_channels, out_channels, kernel_size=1, stride=stride, bias=False)
+    return Conv2d(in_channels, out_channels, kernel_size=1, stride=stride, bias=False)
 
 
 class BasicBlock(nn.Module):
@@ -139,7 +141,7 @@ class ResNetBackbone(nn.Module):
     def __init__(self, stage_blocks: Sequence[int], channels: Sequence[int], num_input_channels: int) -> None:
         super().__init__()
         stem_channels = channels[0]
-        self.conv1 = nn.Conv2d(num_input_channels, stem_channels, kernel_size=7, stride=2, padding=3, bias=False)
+        self.conv1 = Conv2d(num_input_channels, stem_channels, kernel_size=7, stride=2, padding=3, bias=False)
         self.bn1 = nn.BatchNorm2d(stem_channels)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from uwdepth.models.conv import MATMUL_RATIO
 from uwdepth.tools.bench.measure import FLSEA_TRAIN_FRAMES, GPU_SUSTAINED_TFLOP_S, PAPER_EPOCHS, projection
 
 
@@ -74,6 +75,11 @@ def _speedup_rows(results: dict) -> list[str]:
                      f"Monodepth2's `Trainer.process_batch` + backward | {md2['uwdepth_frames_per_s']:.1f} vs "
                      f"{md2['monodepth2_frames_per_s']:.1f} frames/s = **{md2['speedup']:.2f}x** | "
                      f"{_target(md2['speedup'], 1.5)} |")
+        if "onednn_weight_grads_s" in md2:
+            lines.append(f"| lever at full width: small maps' weight gradients as one matrix product (C_in*kh*kw >= "
+                         f"{MATMUL_RATIO} x B*H_out*W_out) vs oneDNN's | {md2['uwdepth_s']:.3f} vs {md2['onednn_weight_grads_s']:.3f}"
+                         f" s per step = **{md2['onednn_weight_grads_s'] / md2['uwdepth_s']:.2f}x** | kept (the default "
+                         f"width never has such maps) |")
     elif md2:
         lines.append(f"| full width vs Monodepth2's trainer | {md2['note']} | - |")
     return lines

@@ -20,6 +20,7 @@ import torch
 from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig, SyntheticConfig
 from uwdepth.data import augment
 from uwdepth.method.train import Batcher, training_losses
+from uwdepth.models import conv
 from uwdepth.models.build import build_networks
 from uwdepth.tools.bench.reference import plain_march, reference_losses, straightforward_homomorphic
 
@@ -329,7 +330,7 @@ def _probe_step(src: Path, threads: int, steps: int) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: int = 3, steps: int = 6) -> dict:
+def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: int = 5, steps: int = 10) -> dict:
     """The default training step of this checkout against the commit ``ref`` (its src/ taken with
     git archive), each in fresh child processes, alternating round by round so drift cancels.
     Returns per thread count the median seconds per step of each side, the speedup and both losses."""
@@ -461,9 +462,19 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
                     p.grad = None
                 return float(out["loss"].detach())
 
-            seconds = _alternate({"monodepth2": original, "uwdepth": ours}, rounds)
+            def ours_onednn_weight_grads() -> float:
+                """The lever off: every weight gradient from oneDNN, small maps included."""
+                ratio, conv.MATMUL_RATIO = conv.MATMUL_RATIO, float("inf")
+                try:
+                    return ours()
+                finally:
+                    conv.MATMUL_RATIO = ratio
+
+            seconds = _alternate({"monodepth2": original, "uwdepth": ours,
+                                  "onednn_weight_grads": ours_onednn_weight_grads}, rounds)
     except ImportError as err:
         return {"note": f"the monodepth2 package is not installed ({err})"}
     return {"height": height, "width": width, "batch": batch_size,
             "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
-            "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"]}
+            "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"],
+            "onednn_weight_grads_s": seconds["onednn_weight_grads"], "uwdepth_s": seconds["uwdepth"]}

@@ -1,0 +1,83 @@
+"""A 2-D convolution whose weight gradient on small feature maps is one matrix product.
+
+On CPU, oneDNN's weight-gradient kernel is slow when the gradient reduces over few output
+positions and many weight rows: ResNet-18's last stage at 64x96 input (512 channels on a 2x3
+map, batch 8) takes about 20 ms there against 2-3 ms as an unfold and one GEMM
+(reports/bench.md). :class:`Conv2d` takes that route only for such shapes and is
+``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict keys, same forward.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ["Conv2d", "prefers_matmul_weight_grad", "MATMUL_RATIO"]
+
+# The matrix product wins clearly once the weight rows (C_in*kh*kw) outnumber the positions the
+# gradient sums over (B*H_out*W_out) 32 to 1; near 10 to 1 both take the same time (measured on
+# 2-core EPYC and Xeon hosts, 1 and 2 threads).
+MATMUL_RATIO = 32
+
+
+def prefers_matmul_weight_grad(x_shape: torch.Size, weight_shape: torch.Size, out_hw: tuple[int, int]) -> bool:
+    """Whether the unfold+GEMM weight gradient beats oneDNN's for this shape.
+
+    x_shape: [B,C,H,W]; weight_shape: [O,C,kh,kw]; out_hw: the output's (H_out, W_out)."""
+    rows = weight_shape[1] * weight_shape[2] * weight_shape[3]
+    positions = x_shape[0] * out_hw[0] * out_hw[1]
+    return rows >= MATMUL_RATIO * positions
+
+
+class _MatmulWeightGradConv(torch.autograd.Function):
+    """conv2d (groups 1, dilation 1) whose backward computes the weight gradient as
+    grad_out [O, B*L] @ unfold(x) [B*L, C*kh*kw]; the input gradient stays oneDNN's."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, stride, padding):
+        ctx.save_for_backward(x, weight)
+        ctx.stride, ctx.padding, ctx.has_bias = stride, padding, bias is not None
+        return F.conv2d(x, weight, bias, stride, padding)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        grad_x = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            grad_x = torch.ops.aten.convolution_backward(
+                grad, x, weight, None, list(ctx.stride), list(ctx.padding), [1, 1], False, [0, 0], 1,
+                [True, False, False])[0]
+        if ctx.needs_input_grad[1]:
+            b, o = grad.shape[:2]
+            cols = F.unfold(x, weight.shape[-2:], padding=ctx.padding, stride=ctx.stride)  # [B, C*kh*kw, L]
+            grad_rows = grad.reshape(b, o, -1).transpose(0, 1).reshape(o, -1)  # [O, B*L]
+            grad_w = (grad_rows @ cols.transpose(1, 2).reshape(-1, cols.shape[1])).reshape(weight.shape)
+        if ctx.has_bias and ctx.needs_input_grad[2]:
+            grad_b = grad.sum((0, 2, 3))
+        return grad_x, grad_w, grad_b, None, None
+
+
+class Conv2d(nn.Conv2d):
+    """``nn.Conv2d`` that trains with the matrix-product weight gradient where that is faster
+    (:func:`prefers_matmul_weight_grad`): CPU, fp32 without autocast, zero padding, groups and
+    dilation 1. Inference, export and GPUs run ``nn.Conv2d`` itself.
+
+    x: [B,in_channels,H,W] -> [B,out_channels,H_out,W_out]
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._matmul_backward(x):
+            return _MatmulWeightGradConv.apply(x, self.weight, self.bias, self.stride, self.padding)
+        return super().forward(x)
+
+    def _matmul_backward(self, x: torch.Tensor) -> bool:
+        if not (torch.is_grad_enabled() and self.weight.requires_grad and x.device.type == "cpu"
+                and x.dtype == torch.float32 and self.groups == 1 and self.dilation == (1, 1)
+                and self.padding_mode == "zeros" and not isinstance(self.padding, str)):
+            return False
+        if torch.is_autocast_enabled("cpu") or torch.jit.is_tracing():
+            return False
+        kh, kw = self.kernel_size
+        out_hw = tuple((x.shape[-2 + i] + 2 * self.padding[i] - (kh, kw)[i]) // self.stride[i] + 1 for i in range(2))
+        return prefers_matmul_weight_grad(x.shape, self.weight.shape, out_hw)
