@@ -151,22 +151,6 @@ ablations:
     augment:
       homomorphic:
         enabled: true
-  lvw_aug:
-    loss:
-      alpha: 0.1
-      lvw:
-        enabled: true
-    augment:
-      homomorphic:
-        enabled: true
-  corr_aug:
-    loss:
-      alpha: 0.1
-      corr:
-        enabled: true
-    augment:
-      homomorphic:
-        enabled: true
   corr_lvw:
     loss:
       alpha: 0.1
@@ -184,9 +168,3 @@ ablations:
     augment:
       homomorphic:
         enabled: true
-  lvw_control:
-    loss:
-      alpha: 0.1
-      lvw:
-        enabled: true
-        mean_one: true

@@ -2,10 +2,10 @@
 # profiles beside it compose params.yaml: `dvc exp run -S data=flsea -S model=paper -S hardware=gpu`
 # composes and runs (Hydra), `make params` writes params.yaml for `dvc repro`. Values marked ???
 # come from the profiles: data=synthetic|flsea|folder, model=small|paper, hardware=cpu|gpu; the
-# trained rows (ablations) from rows=paper|full (a profile may choose them: data=folder trains full).
+# trained rows (ablations) from rows=claims|paper|full (a profile may choose them: data=folder trains full).
 defaults:
   - _self_
-  - rows: paper
+  - rows: claims
   - data: synthetic
   - model: small
   - hardware: cpu

@@ -10,13 +10,15 @@ import yaml
 from conftest import REPO
 from uwdepth.config import Params, load_params, parse_params
 from uwdepth.errors import ConfigError
+from uwdepth.evaluation.claims import CLAIMS
 
 
 def test_shipped_params_are_valid():
     params = load_params(REPO / "params.yaml")
     assert isinstance(params, Params)
-    assert set(params.ablations) == {"baseline", "alpha", "corr", "lvw", "aug", "lvw_aug", "corr_aug",
-                                     "corr_lvw", "full", "lvw_control"}
+    # the default trains exactly the rows that the paper's claims compare
+    assert set(params.ablations) == {row for claim in CLAIMS for row in claim.rows}
+    assert list(params.ablations) == ["baseline", "alpha", "corr", "lvw", "aug", "corr_lvw", "full"]
     assert params.ablation("baseline")[0].alpha == 0.15 and params.ablation("full")[0].alpha == 0.1
 
 
@@ -28,8 +30,10 @@ def test_a_row_without_alpha_takes_the_shared_one():
 
 def test_ablation_overrides_only_its_keys():
     params = load_params(REPO / "params.yaml")
-    loss, augment = params.ablation("lvw_aug")
-    assert loss.lvw.enabled and not loss.corr.enabled and augment.homomorphic.enabled
+    loss, augment = params.ablation("full")
+    assert loss.lvw.enabled and loss.corr.enabled and augment.homomorphic.enabled
+    loss, augment = params.ablation("lvw")
+    assert loss.lvw.enabled and not loss.corr.enabled and not augment.homomorphic.enabled
     assert loss.lvw.kernel == params.loss.lvw.kernel and loss.smoothness == params.loss.smoothness
     assert augment.homomorphic.cutoff_range == params.augment.homomorphic.cutoff_range
     with pytest.raises(ConfigError, match="no ablation named 'nope'"):

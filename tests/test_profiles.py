@@ -77,7 +77,8 @@ def test_the_readme_profiles(tmp_path):
     assert list(footage.ablations) == ["full"] and footage.ablations["full"] == paper_rows.ablations["full"]
     assert footage.train.seeds == [0] and footage.data.embedded_twin and footage.pretrain.enabled
     every_row = parse_params(compose(tmp_path, ["data=folder", "rows=paper"]))
-    assert list(every_row.ablations) == list(paper_rows.ablations)
+    assert list(every_row.ablations) == list(paper_rows.ablations) + ["lvw_aug", "corr_aug", "lvw_control"]
+    assert every_row.ablation("lvw_control")[0].lvw.mean_one
     gpu = parse_params(compose(tmp_path, ["data=flsea", "data.flsea.root=/data/FLSea-VI", "model=paper",
                                           "hardware=gpu"]))
     assert gpu.train.device == "cuda"

@@ -470,11 +470,25 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
                 finally:
                     conv.MATMUL_RATIO = ratio
 
+            def networks_alone() -> float:
+                """The floor of any loss: both networks' forward and backward, a trivial loss."""
+                frames = batch["inputs"]
+                outputs = nets.depth(frames[:, 0])
+                total = sum(v.mean() for v in outputs.values())
+                for j in (1, 2):
+                    axis_angle, translation = nets.pose(torch.cat([frames[:, j], frames[:, 0]], 1))
+                    total = total + axis_angle.mean() + translation.mean()
+                total.backward()
+                for p in params:
+                    p.grad = None
+                return float(total.detach())
+
             seconds = _alternate({"monodepth2": original, "uwdepth": ours,
-                                  "onednn_weight_grads": ours_onednn_weight_grads}, rounds)
+                                  "onednn_weight_grads": ours_onednn_weight_grads, "networks": networks_alone}, rounds)
     except ImportError as err:
         return {"note": f"the monodepth2 package is not installed ({err})"}
     return {"height": height, "width": width, "batch": batch_size,
             "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
             "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"],
-            "onednn_weight_grads_s": seconds["onednn_weight_grads"], "uwdepth_s": seconds["uwdepth"]}
+            "onednn_weight_grads_s": seconds["onednn_weight_grads"], "uwdepth_s": seconds["uwdepth"],
+            "networks_s": seconds["networks"], "monodepth2_s": seconds["monodepth2"]}
