@@ -69,6 +69,7 @@ def test_the_readme_profiles(tmp_path):
     assert (paper_flsea.model.encoder, paper_flsea.model.decoder, paper_flsea.model.width) == ("hrnet18", "diffnet", 1.0)
     assert (paper_flsea.preprocess.width, paper_flsea.preprocess.height, paper_flsea.train.lr) == (640, 480, 5e-5)
     assert paper_flsea.eval.test_frames == 150 and paper_flsea.eval.bg_scenes == ["tiny_canyon"]
+    assert len(paper_flsea.ablations) == 10  # all of Table I and the control: no benchmark budget there
     footage = parse_params(compose(tmp_path, ["data=folder", "data.folder.path=/dives/dive.mp4",
                                               "data.folder.intrinsics=/dives/camera.yaml"]))
     assert footage.data.folder.every == "auto" and footage.model.width == 0.25

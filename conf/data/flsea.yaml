@@ -1,5 +1,8 @@
 # @package _global_
-# Real FLSea-VI canyons, split as the paper does; set data.flsea.root (or url + sha256).
+# Real FLSea-VI canyons, split as the paper does; set data.flsea.root (or url + sha256). Every row of
+# Table I and the LVW control: the embedded benchmark's time budget does not bind here.
+defaults:
+  - override /rows: paper
 data:
   source: flsea
   val_frames: 50
