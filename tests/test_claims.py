@@ -110,3 +110,17 @@ def test_a_prior_without_seeds_is_compared_with_every_seed():
     prior = table(np.array([[0.2, 0.3, 0.4]])).assign(run="average_scene")
     network = table(np.array([[0.1, 0.2, 0.3], [0.15, 0.25, 0.35]]))
     np.testing.assert_allclose(paired_differences(prior, network, "abs_rel").to_numpy(), [[-0.1] * 3, [-0.05] * 3])
+
+
+def test_the_papers_table_shows_its_own_switches_for_rows_this_run_did_not_train():
+    from uwdepth.config import AugmentConfig, LossConfig
+    from uwdepth.evaluation import report
+
+    metrics = {k: 0.1 for k in report.COLUMNS}
+    evals = {"baseline": {"mean": metrics, "std": metrics, "seeds": {"0": {}}}}
+    frame = report.ablation_frame(evals, {"baseline": (LossConfig(alpha=0.15), AugmentConfig())}, None)
+    paper = report.ablation_markdown(frame, 1).split("## The paper")[1]
+    rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:5] for line in paper.splitlines() if line.startswith("| ")}
+    assert rows["lvw_aug"] == ["", "x", "x", "0.10"] and rows["corr_aug"] == ["x", "", "x", "0.10"]
+    assert rows["full"] == ["x", "x", "x", "0.10"] and rows["baseline"] == ["", "", "", "0.15"]
+    assert rows["uwnet"] == ["", "", "", ""]

@@ -11,6 +11,8 @@ import itertools
 import pytest
 import torch
 
+from conftest import REPO
+from uwdepth.config import load_params
 from uwdepth.models import DepthNet, HRNetEncoder, PoseNet, ResnetEncoder, count_parameters, disp_to_depth
 from uwdepth.models.hrnet import final_pyramid
 
@@ -188,10 +190,11 @@ def test_count_parameters():
 
 
 # ---------------------------------------------------------------- the small-map convolution
-def _conv_grads(conv: torch.nn.Conv2d, x: torch.Tensor, grad_out: torch.Tensor):
+def _conv_grads(conv: torch.nn.Conv2d, x: torch.Tensor, grad_out: torch.Tensor, matmul: bool):
     x = x.clone().requires_grad_()
     conv.zero_grad(set_to_none=True)
     out = conv(x)
+    assert (type(out.grad_fn).__name__ == "_MatmulWeightGradConvBackward") == matmul
     out.backward(grad_out)
     return out.detach(), x.grad, conv.weight.grad, None if conv.bias is None else conv.bias.grad
 
@@ -214,9 +217,16 @@ def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(stride, p
     assert prefers_matmul_weight_grad(x.shape, fast.weight.shape, out_hw)  # this shape takes the new route
     assert fast._matmul_backward(x)
     grad_out = torch.randn(2, 64, *out_hw)
-    for got, want in zip(_conv_grads(fast, x, grad_out), _conv_grads(plain, x, grad_out)):
+    for got, want in zip(_conv_grads(fast, x, grad_out, True), _conv_grads(plain, x, grad_out, False)):
         if want is not None:
             torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5 * float(want.abs().max()))
+    # an input that needs no gradient (a network's first layer): the weight's still matches
+    fast.zero_grad(set_to_none=True)
+    plain.zero_grad(set_to_none=True)
+    fast(x).backward(grad_out)
+    plain(x).backward(grad_out)
+    torch.testing.assert_close(fast.weight.grad, plain.weight.grad, rtol=1e-5,
+                               atol=1e-5 * float(plain.weight.grad.abs().max()))
 
 
 def test_large_maps_inference_and_the_default_networks_keep_nn_conv2d():
@@ -224,18 +234,24 @@ def test_large_maps_inference_and_the_default_networks_keep_nn_conv2d():
 
     conv = Conv2d(16, 16, 3, padding=1)
     assert not conv._matmul_backward(torch.randn(8, 16, 32, 48))  # many positions: oneDNN's gradient
-    small = torch.randn(1, 16, 2, 2)
+    small = torch.randn(1, 512, 2, 2)
+    assert Conv2d(512, 16, 3, padding=1)._matmul_backward(small)
     with torch.no_grad():
         assert not Conv2d(512, 16, 3, padding=1)._matmul_backward(small)
-    # The default networks (width 0.25, 96x64, batch 8) never take it, so their training is unchanged.
+    for other in (Conv2d(512, 16, 3, padding=1, groups=2), Conv2d(512, 16, 3, padding=2, dilation=2),
+                  Conv2d(512, 16, 3, padding="same"), Conv2d(512, 16, 3, padding=1, padding_mode="reflect")):
+        assert not other._matmul_backward(small)
+    # The default networks at the default batch and size never take it, so their training is unchanged.
+    params = load_params(REPO / "params.yaml")
+    b, h, w = params.train.batch_size, params.preprocess.height, params.preprocess.width
     taken = []
-    net = DepthNet("resnet18", "monodepth2", width=0.25)
-    pose = PoseNet(18, width=0.25)
+    net = DepthNet(params.model.encoder, params.model.decoder, width=params.model.width)
+    pose = PoseNet(18, width=params.model.pose_width)
     for module in list(net.modules()) + list(pose.modules()):
         if isinstance(module, Conv2d):
             module.register_forward_hook(lambda m, args, out: taken.append(m._matmul_backward(args[0])))
-    net(torch.rand(8, 3, 64, 96))
-    pose(torch.rand(8, 6, 64, 96))
+    net(torch.rand(b, 3, h, w))
+    pose(torch.rand(b, 6, h, w))
     assert taken and not any(taken)
     # At full width the last stage's 512-channel 2x3 maps do.
     taken.clear()

@@ -30,6 +30,10 @@ PAPER_TABLE = {
     "corr_lvw": (0.156, 0.146, 0.589, 0.210, 0.775, 0.927, 0.972, 0.790),
     "full": (0.158, 0.149, 0.581, 0.208, 0.778, 0.924, 0.969, 0.783),
 }
+# Table I's own switches per row (its alpha: 0.15 in the baseline, 0.1 in every other learned row).
+PAPER_SWITCHES = {"baseline": (), "alpha": (), "corr": ("L_corr",), "lvw": ("LVW",), "aug": ("Aug",),
+                  "lvw_aug": ("LVW", "Aug"), "corr_aug": ("L_corr", "Aug"), "corr_lvw": ("L_corr", "LVW"),
+                  "full": ("L_corr", "LVW", "Aug")}
 PRIOR_LABELS = {"ulap": "ULAP prior", "mip": "MIP prior", "udcp": "UDCP prior", "constant": "constant depth",
                 "average_scene": "average scene (mean train GT)"}
 
@@ -151,13 +155,10 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
               "Change against the paper's own baseline in percent.", "",
               switch_head + " | ".join(HEADERS[k] for k in PAPER_COLUMNS) + " |",
               "|" + "---|" * (2 + len(SWITCHES) + len(PAPER_COLUMNS))]
-    # The paper's rows take this run's switches of the same name; its baseline is Monodepth2's alpha.
-    switches = {"baseline": [*([""] * len(SWITCHES)), 0.15]}
-    for _, r in learned.iterrows():
-        switches[r["method"]] = [*(r[name] for name in SWITCHES), r["alpha"]]
     for name, values in PAPER_TABLE.items():
-        *cells_on, alpha = switches.get(name, [*([""] * len(SWITCHES)), float("nan")])
-        cells = [name, *cells_on, _fmt(alpha, 2)]
+        on = PAPER_SWITCHES.get(name, ())
+        cells = [name, *("x" if key in on else "" for key in SWITCHES),
+                 _fmt(0.15 if name == "baseline" else 0.1 if name in PAPER_SWITCHES else float("nan"), 2)]
         for k, value in zip(PAPER_COLUMNS, values):
             text = _fmt(value)
             if name not in ("baseline", "uwnet"):

@@ -4,7 +4,11 @@ On CPU, oneDNN's weight-gradient kernel is slow when the gradient reduces over f
 positions and many weight rows: ResNet-18's last stage at 64x96 input (512 channels on a 2x3
 map, batch 8) takes about 20 ms there against 2-3 ms as an unfold and one GEMM
 (reports/bench.md). :class:`Conv2d` takes that route only for such shapes and is
-``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict keys, same forward.
+``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict keys, same forward. The
+default networks at the default batch never meet such a shape; a wide network at low resolution,
+or a small batch per process (CPU training split over ranks), does, and then the gradients differ
+from oneDNN's by rounding only. Symbolic tracing (torch.fx) and forward-mode AD are not supported
+on the route; nothing here uses them.
 """
 
 from __future__ import annotations

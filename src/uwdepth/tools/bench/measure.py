@@ -452,6 +452,8 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
         with monodepth2_imports() as trainer:
             original = monodepth2_step(trainer, batch["inputs"], batch["K"])
             nets = build_networks(model)
+            nets.depth.to(memory_format=torch.channels_last)  # as training runs them
+            nets.pose.to(memory_format=torch.channels_last)
             params = list(nets.depth.parameters()) + list(nets.pose.parameters())
 
             def ours() -> float:
