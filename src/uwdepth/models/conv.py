@@ -2,8 +2,8 @@
 
 On CPU, oneDNN's weight-gradient kernel is slow when the gradient reduces over few output
 positions and many weight rows: ResNet-18's last stage at 64x96 input (512 channels on a 2x3
-map, batch 8) takes about 20 ms there against 2-3 ms as an unfold and one GEMM
-(reports/bench.md). :class:`Conv2d` takes that route only for such shapes and is
+map, batch 8) takes about 23 ms there against 3 ms as an unfold and one GEMM (README, Speed;
+reports/bench.md times the whole step with and without it). :class:`Conv2d` takes that route only for such shapes and is
 ``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict keys, same forward. The
 default networks at the default batch never meet such a shape; a wide network at low resolution,
 or a small batch per process (CPU training split over ranks), does, and then the gradients differ
@@ -20,8 +20,8 @@ from torch import nn
 __all__ = ["Conv2d", "prefers_matmul_weight_grad", "MATMUL_RATIO"]
 
 # The matrix product wins clearly once the weight rows (C_in*kh*kw) outnumber the positions the
-# gradient sums over (B*H_out*W_out) 32 to 1; near 10 to 1 both take the same time (measured on
-# 2-core EPYC and Xeon hosts, 1 and 2 threads).
+# gradient sums over (B*H_out*W_out) 32 to 1; near 10 to 1 both take the same time (measured on a
+# 2-core AMD EPYC, 1 and 2 threads).
 MATMUL_RATIO = 32
 
 
