@@ -3,12 +3,12 @@
 On CPU, oneDNN's weight-gradient kernel is slow when the gradient reduces over few output
 positions and many weight rows: ResNet-18's last stage at 64x96 input (512 channels on a 2x3
 map, batch 8) takes about 23 ms there against 3 ms as an unfold and one GEMM (README, Speed;
-reports/bench.md times the whole step with and without it). :class:`Conv2d` takes that route only for such shapes and is
-``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict keys, same forward. The
-default networks at the default batch never meet such a shape; a wide network at low resolution,
-or a small batch per process (CPU training split over ranks), does, and then the gradients differ
-from oneDNN's by rounding only. Symbolic tracing (torch.fx) and forward-mode AD are not supported
-on the route; nothing here uses them.
+reports/bench.md times the whole step with and without it). :class:`Conv2d` takes that route
+only for such shapes and is ``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict
+keys, same forward. The default networks at the default batch never meet such a shape; a wide
+network at low resolution, or a small batch per process (CPU training split over ranks), does, and
+then the gradients differ from oneDNN's by rounding only. Symbolic tracing (torch.fx) and
+forward-mode AD are not supported on the route; nothing here uses them.
 """
 
 from __future__ import annotations
@@ -82,6 +82,6 @@ class Conv2d(nn.Conv2d):
             return False
         if torch.is_autocast_enabled("cpu") or torch.jit.is_tracing():
             return False
-        kh, kw = self.kernel_size
-        out_hw = tuple((x.shape[-2 + i] + 2 * self.padding[i] - (kh, kw)[i]) // self.stride[i] + 1 for i in range(2))
+        out_hw = tuple((size + 2 * pad - k) // step + 1
+                       for size, pad, k, step in zip(x.shape[-2:], self.padding, self.kernel_size, self.stride))
         return prefers_matmul_weight_grad(x.shape, self.weight.shape, out_hw)

@@ -75,14 +75,15 @@ def _speedup_rows(results: dict) -> list[str]:
                      f"Monodepth2's `Trainer.process_batch` + backward | {md2['uwdepth_frames_per_s']:.1f} vs "
                      f"{md2['monodepth2_frames_per_s']:.1f} frames/s = **{md2['speedup']:.2f}x** | "
                      f"{_target(md2['speedup'], 1.5)} |")
+        ours_s, theirs_s = md2["batch"] / md2["uwdepth_frames_per_s"], md2["batch"] / md2["monodepth2_frames_per_s"]
         if "networks_s" in md2:
             lines.append(f"| full width: the networks alone (forward and backward, a trivial loss) vs Monodepth2's whole "
-                         f"step | {md2['networks_s']:.3f} vs {md2['monodepth2_s']:.3f} s = "
-                         f"{md2['monodepth2_s'] / md2['networks_s']:.2f}x: the most any loss and warping could reach | - |")
+                         f"step | {md2['networks_s']:.3f} vs {theirs_s:.3f} s = "
+                         f"{theirs_s / md2['networks_s']:.2f}x: the most any loss and warping could reach | - |")
         if "onednn_weight_grads_s" in md2:
             lines.append(f"| lever at full width: small maps' weight gradients as one matrix product (C_in*kh*kw >= "
-                         f"{MATMUL_RATIO} x B*H_out*W_out) vs oneDNN's | {md2['uwdepth_s']:.3f} vs {md2['onednn_weight_grads_s']:.3f}"
-                         f" s per step = **{md2['onednn_weight_grads_s'] / md2['uwdepth_s']:.2f}x** | kept (the default "
+                         f"{MATMUL_RATIO} x B*H_out*W_out) vs oneDNN's | {ours_s:.3f} vs {md2['onednn_weight_grads_s']:.3f}"
+                         f" s per step = **{md2['onednn_weight_grads_s'] / ours_s:.2f}x** | kept (the default "
                          f"width never has such maps) |")
     elif md2:
         lines.append(f"| full width vs Monodepth2's trainer | {md2['note']} | - |")

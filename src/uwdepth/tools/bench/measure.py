@@ -19,7 +19,7 @@ import torch
 
 from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig, SyntheticConfig
 from uwdepth.data import augment
-from uwdepth.method.train import Batcher, training_losses
+from uwdepth.method.train import Batcher, predict_poses, training_losses
 from uwdepth.models import conv
 from uwdepth.models.build import build_networks
 from uwdepth.tools.bench.reference import plain_march, reference_losses, straightforward_homomorphic
@@ -474,12 +474,9 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
 
             def networks_alone() -> float:
                 """The floor of any loss: both networks' forward and backward, a trivial loss."""
-                frames = batch["inputs"]
-                outputs = nets.depth(frames[:, 0])
-                total = sum(v.mean() for v in outputs.values())
-                for j in (1, 2):
-                    axis_angle, translation = nets.pose(torch.cat([frames[:, j], frames[:, 0]], 1))
-                    total = total + axis_angle.mean() + translation.mean()
+                outputs = nets.depth(batch["inputs"][:, 0])
+                poses = predict_poses(nets.pose, batch["inputs"], (0, -1, 1))
+                total = sum(v.mean() for v in outputs.values()) + sum(T.mean() for T in poses)
                 total.backward()
                 for p in params:
                     p.grad = None
@@ -492,5 +489,4 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
     return {"height": height, "width": width, "batch": batch_size,
             "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
             "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"],
-            "onednn_weight_grads_s": seconds["onednn_weight_grads"], "uwdepth_s": seconds["uwdepth"],
-            "networks_s": seconds["networks"], "monodepth2_s": seconds["monodepth2"]}
+            "onednn_weight_grads_s": seconds["onednn_weight_grads"], "networks_s": seconds["networks"]}
