@@ -199,18 +199,20 @@ def _conv_grads(conv: torch.nn.Conv2d, x: torch.Tensor, grad_out: torch.Tensor, 
     return out.detach(), x.grad, conv.weight.grad, None if conv.bias is None else conv.bias.grad
 
 
-@pytest.mark.parametrize("stride,padding,bias,channels_last", [(1, 1, False, False), (2, 1, True, False),
-                                                                (1, 0, True, True)])
+@pytest.mark.parametrize("stride,padding,bias,channels_last", [(1, 1, False, ""), (2, 1, True, ""),
+                                                                (1, 0, True, "both"), (2, 1, False, "both"),
+                                                                (1, 1, True, "weight")])
 def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(stride, padding, bias, channels_last):
-    from uwdepth.models.conv import Conv2d, prefers_matmul_weight_grad
+    from uwdepth.models.conv import Conv2d, _weight_grad, prefers_matmul_weight_grad
 
     torch.manual_seed(0)
     fast = Conv2d(128, 64, 3, stride=stride, padding=padding, bias=bias)
     plain = torch.nn.Conv2d(128, 64, 3, stride=stride, padding=padding, bias=bias)
     plain.load_state_dict(fast.state_dict())
     x = torch.randn(2, 128, 3, 4)
-    if channels_last:
+    if channels_last == "both":
         x = x.to(memory_format=torch.channels_last)
+    if channels_last:
         fast.to(memory_format=torch.channels_last)
         plain.to(memory_format=torch.channels_last)
     out_hw = plain(x).shape[-2:]
@@ -220,6 +222,8 @@ def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(stride, p
     for got, want in zip(_conv_grads(fast, x, grad_out, True), _conv_grads(plain, x, grad_out, False)):
         if want is not None:
             torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5 * float(want.abs().max()))
+    # built in the weight's own layout, so autograd need not convert it (a copy as slow as the product)
+    assert _weight_grad(grad_out, x, fast.weight, fast.stride, fast.padding).stride() == fast.weight.stride()
     # an input that needs no gradient (a network's first layer): the weight's still matches
     fast.zero_grad(set_to_none=True)
     plain.zero_grad(set_to_none=True)

@@ -34,6 +34,25 @@ def prefers_matmul_weight_grad(x_shape: torch.Size, weight_shape: torch.Size, ou
     return rows >= MATMUL_RATIO * positions
 
 
+def _weight_grad(grad: torch.Tensor, x: torch.Tensor, weight: torch.Tensor, stride, padding) -> torch.Tensor:
+    """The convolution's weight gradient as one GEMM over every output position.
+
+    grad: [B,O,H_out,W_out]; x: [B,C,H,W]; weight: [O,C,kh,kw]. Returns [O,C,kh,kw] in the
+    weight's own memory layout: a channels_last weight gets its gradient built as
+    [O, kh*kw*C] directly, since converting a contiguous one costs as much as the GEMM.
+    """
+    b, o = grad.shape[:2]
+    kh, kw = weight.shape[-2:]
+    grad_rows = grad.reshape(b, o, -1).transpose(0, 1).reshape(o, -1)  # [O, B*L]
+    if weight.dim() == 4 and not weight.is_contiguous() and weight.is_contiguous(memory_format=torch.channels_last):
+        padded = F.pad(x, (padding[1], padding[1], padding[0], padding[0]))
+        patches = padded.unfold(2, kh, stride[0]).unfold(3, kw, stride[1])  # [B,C,H_out,W_out,kh,kw]
+        cols = patches.permute(0, 2, 3, 4, 5, 1).reshape(grad_rows.shape[1], -1)  # [B*L, kh*kw*C]
+        return (grad_rows @ cols).view(o, kh, kw, -1).permute(0, 3, 1, 2)
+    cols = F.unfold(x, (kh, kw), padding=padding, stride=stride)  # [B, C*kh*kw, L]
+    return (grad_rows @ cols.transpose(1, 2).reshape(-1, cols.shape[1])).reshape(weight.shape)
+
+
 class _MatmulWeightGradConv(torch.autograd.Function):
     """conv2d (groups 1, dilation 1) whose backward computes the weight gradient as
     grad_out [O, B*L] @ unfold(x) [B*L, C*kh*kw]; the input gradient stays oneDNN's."""
@@ -53,10 +72,7 @@ class _MatmulWeightGradConv(torch.autograd.Function):
                 grad, x, weight, None, list(ctx.stride), list(ctx.padding), [1, 1], False, [0, 0], 1,
                 [True, False, False])[0]
         if ctx.needs_input_grad[1]:
-            b, o = grad.shape[:2]
-            cols = F.unfold(x, weight.shape[-2:], padding=ctx.padding, stride=ctx.stride)  # [B, C*kh*kw, L]
-            grad_rows = grad.reshape(b, o, -1).transpose(0, 1).reshape(o, -1)  # [O, B*L]
-            grad_w = (grad_rows @ cols.transpose(1, 2).reshape(-1, cols.shape[1])).reshape(weight.shape)
+            grad_w = _weight_grad(grad, x, weight, ctx.stride, ctx.padding)
         if ctx.has_bias and ctx.needs_input_grad[2]:
             grad_b = grad.sum((0, 2, 3))
         return grad_x, grad_w, grad_b, None, None
