@@ -117,6 +117,26 @@ def test_posenet_shapes_small_magnitude_and_gradients():
     assert all(p.grad is not None for p in net.parameters())
 
 
+def test_posenet_one_call_for_two_pairs_equals_two_calls_statistics_included():
+    torch.manual_seed(0)
+    one, two = PoseNet(18, width=0.25), PoseNet(18, width=0.25)
+    two.load_state_dict(one.state_dict())
+    first, second = torch.rand(2, 6, SMALL_H, SMALL_W), torch.rand(2, 6, SMALL_H, SMALL_W) * 0.5
+    stacked = one(torch.cat([first, second]), pairs=2)
+    separate = [torch.cat(parts) for parts in zip(two(first), two(second))]
+    for got, want in zip(stacked, separate):
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
+    for (name, got), want in zip(one.state_dict().items(), two.state_dict().values()):
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7, msg=name)  # running averages too
+    pooled = PoseNet(18, width=0.25)
+    pooled.load_state_dict(two.state_dict())
+    assert not torch.allclose(pooled(torch.cat([first, second]))[1], separate[1], rtol=1e-3, atol=1e-6)
+    with pytest.raises(ValueError, match="equal batches"):
+        one(torch.rand(3, 6, SMALL_H, SMALL_W), pairs=2)
+    one.eval()  # running statistics: the split changes nothing
+    torch.testing.assert_close(one(torch.cat([first, second]), pairs=2)[0], one(torch.cat([first, second]))[0])
+
+
 def test_posenet_rejects_wrong_channels():
     net = PoseNet(18, width=0.25)
     with pytest.raises(ValueError):

@@ -183,17 +183,18 @@ def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tu
 
     inputs: [B,F,3,H,W] with frame 0 the target. Returns F-1 tensors [B,4,4].
     Pairs are ordered in time (earlier frame first) and the result inverted for
-    earlier sources, as Monodepth2 does. One pose-net call per source, not one
-    batched call: batch normalisation would otherwise pool statistics across
-    sources and change the result.
+    earlier sources, as Monodepth2 does. Every source's pairs go through the pose
+    net in one call, each batch of B keeping its own batch-norm statistics: the
+    same computation as one call per source (Monodepth2's), fewer and larger
+    convolutions.
     """
-    target = inputs[:, 0]
-    poses = []
-    for j, fid in enumerate(frame_ids[1:], start=1):
-        pair = torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
-        axis_angle, translation = pose_net(pair)
-        poses.append(pose_from_parameters(axis_angle.float(), translation.float(), invert=fid < 0))
-    return poses
+    B, target = inputs.shape[0], inputs[:, 0]
+    sources = list(enumerate(frame_ids[1:], start=1))
+    pairs = [torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
+             for j, fid in sources]
+    axis_angle, translation = pose_net(torch.cat(pairs), pairs=len(pairs))
+    return [pose_from_parameters(axis_angle[k * B:(k + 1) * B].float(), translation[k * B:(k + 1) * B].float(),
+                                 invert=fid < 0) for k, (_, fid) in enumerate(sources)]
 
 
 def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, loss: LossConfig,

@@ -7,6 +7,7 @@ from typing import Iterable, Tuple, TypeVar
 import torch
 from torch import nn
 
+from .batchnorm import split_batches
 from .decoders import DiffNetDecoder, DispDict, Monodepth2Decoder
 from .hrnet import HRNetEncoder, final_pyramid
 from .pose import PoseDecoder
@@ -99,8 +100,11 @@ class PoseNet(nn.Module):
     The head predicts two transforms and the first is used, as Monodepth2's "separate_resnet"
     pose network does, so its published pose.pth loads as it is.
 
-    forward(pair: [B,6,H,W] in [0,1], H and W multiples of 32)
-        -> (axisangle [B,1,1,3], translation [B,1,1,3])
+    forward(pair: [pairs*B,6,H,W] in [0,1], H and W multiples of 32, pairs: int = 1)
+        -> (axisangle [pairs*B,1,1,3], translation [pairs*B,1,1,3])
+    ``pairs`` batches of B frame pairs stacked in one call (one batch per source frame) each keep
+    their own batch-norm statistics, so the call equals ``pairs`` calls of B up to rounding, and
+    runs faster: fewer, larger convolutions (reports/bench.md).
     """
 
     def __init__(self, num_layers: int = 18, width: float = 1.0) -> None:
@@ -110,11 +114,13 @@ class PoseNet(nn.Module):
             self.encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2, width=width
         )
 
-    def forward(self, pair: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, pair: torch.Tensor, pairs: int = 1) -> Tuple[torch.Tensor, torch.Tensor]:
         check_image_size(pair, "frame pair")
         if pair.shape[1] != 6:
             raise ValueError(f"frame pair must have 6 channels (two RGB frames), got {pair.shape[1]}")
-        axisangle, translation = self.decoder([self.encoder(pair)])
+        with split_batches(self.encoder, pairs):
+            features = self.encoder(pair)
+        axisangle, translation = self.decoder([features])
         return axisangle[:, :1], translation[:, :1]
 
 

@@ -18,6 +18,7 @@ from typing import List, Sequence
 import torch
 from torch import nn
 
+from .batchnorm import SplitBatchNorm2d
 from .conv import Conv2d
 
 # Monodepth2 normalises with a single scalar mean/std for all channels rather
@@ -103,17 +104,17 @@ class BasicBlock(nn.Module):
     def __init__(self, in_channels: int, channels: int, stride: int = 1) -> None:
         super().__init__()
         self.conv1 = conv3x3(in_channels, channels, stride)
-        self.bn1 = nn.BatchNorm2d(channels)
+        self.bn1 = SplitBatchNorm2d(channels)
         self.relu = nn.ReLU(inplace=True)
         self.conv2 = conv3x3(channels, channels)
-        self.bn2 = nn.BatchNorm2d(channels)
+        self.bn2 = SplitBatchNorm2d(channels)
         # The shortcut only needs a projection when the shape changes; keeping
         # it absent otherwise matches torchvision's parameter names and count.
         self.downsample: nn.Module | None = None
         if stride != 1 or in_channels != channels:
             self.downsample = nn.Sequential(
                 conv1x1(in_channels, channels, stride),
-                nn.BatchNorm2d(channels),
+                SplitBatchNorm2d(channels),
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -142,7 +143,7 @@ class ResNetBackbone(nn.Module):
         super().__init__()
         stem_channels = channels[0]
         self.conv1 = Conv2d(num_input_channels, stem_channels, kernel_size=7, stride=2, padding=3, bias=False)
-        self.bn1 = nn.BatchNorm2d(stem_channels)
+        self.bn1 = SplitBatchNorm2d(stem_channels)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
         self.layer1 = make_stage(stem_channels, channels[1], stage_blocks[0], stride=1)

@@ -85,6 +85,10 @@ def _speedup_rows(results: dict) -> list[str]:
                          f"{MATMUL_RATIO} x B*H_out*W_out) vs oneDNN's | {ours_s:.3f} vs {md2['onednn_weight_grads_s']:.3f}"
                          f" s per step = **{md2['onednn_weight_grads_s'] / ours_s:.2f}x** | kept (the default "
                          f"width never has such maps) |")
+        if "pose_per_source_s" in md2:
+            lines.append(f"| lever at full width: both sources' pairs in one pose-net call (batch norm per pair) vs "
+                         f"one call per source | {ours_s:.3f} vs {md2['pose_per_source_s']:.3f} s per step = "
+                         f"**{md2['pose_per_source_s'] / ours_s:.2f}x** | kept |")
     elif md2:
         lines.append(f"| full width vs Monodepth2's trainer | {md2['note']} | - |")
     return lines
@@ -92,7 +96,7 @@ def _speedup_rows(results: dict) -> list[str]:
 
 LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                   "bf16_autocast": "not kept on CPU (used on CUDA only)",
-                  "pose_one_call": "not kept: batch norm would pool both pairs' statistics, a different computation",
+                  "pose_one_call": "kept: each pair keeps its own batch-norm statistics, the same computation",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
 
 
@@ -101,7 +105,8 @@ def _lever_rows(levers: dict | None, processes: dict | None) -> list[str]:
     if not levers:
         return []
     lines = ["", "Levers of the default step (resnet18 x0.25, 96x64, batch 8, the full method's loss), each "
-             "alternating with the step as training runs it, in one process:", "",
+             "against the step without any of them (NCHW, one pose-net call per source, the eager loss), "
+             "alternating in one process:", "",
              "| lever | seconds per step | speedup | loss change | kept |", "|---|---|---|---|---|"]
     for name, verdict in LEVER_VERDICTS.items():
         if name in levers:

@@ -13,12 +13,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import torch
 
 from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig, SyntheticConfig
 from uwdepth.data import augment
+from uwdepth.method import train as training
 from uwdepth.method.train import Batcher, predict_poses, training_losses
 from uwdepth.models import conv
 from uwdepth.models.build import build_networks
@@ -254,7 +256,6 @@ def bench_rendering(cfg: SyntheticConfig) -> dict:
     """The embedded benchmark rendered as download_split renders it (scenes in as many processes as
     this process may use, the bracket-then-bisect march) against the first renderer (one process,
     plain_march), and whether every file written is byte for byte the same."""
-    from unittest import mock
 
     from uwdepth.data import sources, synthetic
 
@@ -362,27 +363,25 @@ def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: in
     return out
 
 
-def _pose_in_one_call(pose_net, inputs: torch.Tensor, frame_ids) -> list[torch.Tensor]:
-    """The lever "both pairs in one pose-net call": batch norm then pools statistics over both
-    pairs, so this is a different computation from training's, measured only for its speed."""
+def _pose_per_source(pose_net, inputs: torch.Tensor, frame_ids) -> list[torch.Tensor]:
+    """Without the lever "both pairs in one pose-net call": one call per source, as Monodepth2
+    does and as training did before (the same computation up to rounding)."""
     from uwdepth.method.geometry import pose_from_parameters
 
     target = inputs[:, 0]
-    pairs = [torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
-             for j, fid in enumerate(frame_ids[1:], start=1)]
-    axis, trans = pose_net(torch.cat(pairs))
-    B = inputs.shape[0]
-    return [pose_from_parameters(axis[k * B:(k + 1) * B].float(), trans[k * B:(k + 1) * B].float(), invert=fid < 0)
-            for k, fid in enumerate(frame_ids[1:])]
+    poses = []
+    for j, fid in enumerate(frame_ids[1:], start=1):
+        axis, trans = pose_net(torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1))
+        poses.append(pose_from_parameters(axis.float(), trans.float(), invert=fid < 0))
+    return poses
 
 
 def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_loss: bool = True) -> dict:
     """Each lever of the default step (resnet18 x0.25, the full method's loss) against the step as
-    training runs it, all alternating in this process. Returns seconds per step and speedup per lever."""
+    training runs it without any of them (NCHW, one pose-net call per source, the eager loss), all
+    alternating in this process. Returns seconds per step and speedup per lever."""
     import copy
-    from unittest import mock
 
-    from uwdepth.method import train as training
     from uwdepth.method.losses import self_supervised_loss
 
     model, frame_ids = ModelConfig(), (0, -1, 1)
@@ -395,10 +394,10 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
     channels_last.pose.to(memory_format=torch.channels_last)
     compiled = torch.compile(self_supervised_loss, dynamic=False) if compile_loss else None
 
-    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=None):
+    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source):
         def run():
             params = list(networks.depth.parameters()) + list(networks.pose.parameters())
-            with mock.patch.object(training, "predict_poses", poses or training.predict_poses):
+            with mock.patch.object(training, "predict_poses", poses):
                 out = training_losses(networks.depth, networks.pose, batch, loss, model, frame_ids,
                                       torch.Generator().manual_seed(1), autocast=autocast, loss_fn=loss_fn)
             out["loss"].float().backward()
@@ -408,7 +407,7 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
         return run
 
     fns = {"step": step(), "channels_last": step(channels_last), "bf16_autocast": step(autocast=True),
-           "pose_one_call": step(poses=_pose_in_one_call)}
+           "pose_one_call": step(poses=training.predict_poses)}
     compile_s = None
     if compiled is not None:
         fns["compiled_loss"] = step(loss_fn=compiled)
@@ -472,6 +471,11 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
                 finally:
                     conv.MATMUL_RATIO = ratio
 
+            def ours_pose_per_source() -> float:
+                """The lever off: one pose-net call per source."""
+                with mock.patch.object(training, "predict_poses", _pose_per_source):
+                    return ours()
+
             def networks_alone() -> float:
                 """The floor of any loss: both networks' forward and backward, a trivial loss."""
                 outputs = nets.depth(batch["inputs"][:, 0])
@@ -483,10 +487,12 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
                 return float(total.detach())
 
             seconds = _alternate({"monodepth2": original, "uwdepth": ours,
-                                  "onednn_weight_grads": ours_onednn_weight_grads, "networks": networks_alone}, rounds)
+                                  "onednn_weight_grads": ours_onednn_weight_grads,
+                                  "pose_per_source": ours_pose_per_source, "networks": networks_alone}, rounds)
     except ImportError as err:
         return {"note": f"the monodepth2 package is not installed ({err})"}
     return {"height": height, "width": width, "batch": batch_size,
             "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
             "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"],
-            "onednn_weight_grads_s": seconds["onednn_weight_grads"], "networks_s": seconds["networks"]}
+            "onednn_weight_grads_s": seconds["onednn_weight_grads"], "pose_per_source_s": seconds["pose_per_source"],
+            "networks_s": seconds["networks"]}
