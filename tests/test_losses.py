@@ -141,3 +141,13 @@ def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw,
     assert float((fast_all - plain_all).norm()) <= 1e-5 * float(plain_all.norm())  # the whole gradient
     for a, b in pairs:  # and each tensor, within fp32 summation-order noise
         assert float((a - b).norm()) <= 1e-4 * float(b.norm()) + 1e-12
+
+
+def test_ssims_hand_written_backward_is_its_derivative():
+    """gradcheck in float64 over two predictions of one target, the target taking no gradient."""
+    torch.manual_seed(0)
+    x = torch.rand(2, 2, 3, 5, 6, dtype=torch.float64, requires_grad=True)
+    y = torch.rand(2, 3, 5, 6, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda pred: ssim_loss(pred, y), (x,))
+    with pytest.raises(ValueError, match="target y takes no gradient"):
+        ssim_loss(x[0], y.clone().requires_grad_())

@@ -37,25 +37,58 @@ def _box_filter(x: torch.Tensor, kernel: int) -> torch.Tensor:
     return F.conv2d(F.conv2d(padded, column, groups=group), column.transpose(2, 3), groups=group).reshape(b, c, h, w)
 
 
+class _SsimFromMoments(torch.autograd.Function):
+    """(1 - SSIM) / 2 clamped to [0, 1] from local moments, with a hand-written backward.
+
+    Autograd would record about thirty full-size elementwise ops here, the largest share of a
+    default step at one thread (README, Speed); this is one pass each way. The gradient flows to
+    the predictions' moments only: the target's take none (see :func:`ssim_loss`).
+    mu_x, xx, xy: [N,B,C,H,W]; mu_y, yy: [B,C,H,W]. Returns [N,B,C,H,W].
+    """
+
+    @staticmethod
+    def forward(ctx, mu_x, xx, xy, mu_y, yy):
+        mu_y2 = mu_y * mu_y
+        mu_xy = mu_x * mu_y
+        mu_x2 = mu_x * mu_x
+        a1 = (2 * mu_xy).add_(SSIM_C1)  # 2 mu_x mu_y + C1
+        a2 = (xy - mu_xy).mul_(2).add_(SSIM_C2)  # 2 sigma_xy + C2
+        b1 = mu_x2 + (mu_y2 + SSIM_C1)  # mu_x^2 + mu_y^2 + C1
+        b2 = (xx - mu_x2).add_(yy - mu_y2 + SSIM_C2)  # sigma_x + sigma_y + C2
+        denominator = b1 * b2
+        ssim = a1 * a2 / denominator
+        ctx.save_for_backward(mu_x, mu_y, a1, a2, b1, b2, denominator, ssim)
+        return ((1 - ssim) / 2).clamp_(0, 1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        mu_x, mu_y, a1, a2, b1, b2, denominator, ssim = ctx.saved_tensors
+        loss = (1 - ssim) / 2
+        # d loss / d ssim = -1/2 where the clamp passes it (bounds included, as torch.clamp's)
+        g = grad * ((loss >= 0) & (loss <= 1)) * -0.5 / denominator
+        grad_xy = 2 * a1 * g
+        grad_xx = -ssim * b1 * g
+        grad_mu_x = 2 * g * (mu_y * (a2 - a1) - ssim * mu_x * (b2 - b1))
+        return grad_mu_x, grad_xx, grad_xy, None, None
+
+
 def ssim_loss(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """(1 - SSIM) / 2 over 3x3 windows, clamped to [0, 1], per pixel and channel.
 
     x: [B,C,H,W] or [N,B,C,H,W] in [0,1] (N predictions of the same targets); y: [B,C,H,W]
-    in [0,1], shared by all N. Returns x's shape. The target's two local moments are pooled
-    once, not once per prediction, and each side's moments in one call over stacked channels.
+    in [0,1], shared by all N, taking no gradient (a target frame). Returns x's shape. The
+    target's two local moments are pooled once, not once per prediction, and each side's moments
+    in one call over stacked channels.
     """
+    if y.requires_grad:
+        raise ValueError("ssim_loss: the target y takes no gradient; detach it")
     c, (h, w) = x.shape[-3], x.shape[-2:]
     preds = x.reshape(-1, *y.shape)  # [N,B,C,H,W]
     n = preds.shape[0]
     mu_y, yy = _box_filter(torch.cat([y, y * y], 1), 3).split(c, dim=1)
     stacked = torch.cat([preds, preds * preds, preds * y], 2).reshape(n * y.shape[0], 3 * c, h, w)
     mu_x, xx, xy = _box_filter(stacked, 3).reshape(n, -1, 3 * c, h, w).split(c, dim=2)
-    sigma_x = xx - mu_x * mu_x
-    sigma_y = yy - mu_y * mu_y
-    sigma_xy = xy - mu_x * mu_y
-    numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
-    denominator = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
-    return torch.clamp((1 - numerator / denominator) / 2, 0, 1).reshape(x.shape)
+    return _SsimFromMoments.apply(mu_x, xx, xy, mu_y, yy).reshape(x.shape)
 
 
 def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float) -> torch.Tensor:
