@@ -208,3 +208,18 @@ def test_a_seed_draws_the_same_batches_flips_and_jitter_in_every_row(tiny_cache,
         assert torch.equal(a["targets"], b["targets"]) and torch.equal(a["K"], b["K"])  # same frames, same flips
         assert not torch.equal(a["inputs"], b["inputs"])
     assert seeds_seen[0::2] == seeds_seen[1::2]  # the same jitter draws
+
+
+def test_training_keeps_freed_memory_where_the_c_library_allows(monkeypatch):
+    import ctypes
+    import platform
+
+    from uwdepth import memory
+
+    assert memory.keep_freed_memory() is (platform.libc_ver()[0] == "glibc")
+
+    def no_library(*args, **kwargs):
+        raise OSError("no C library")
+
+    monkeypatch.setattr(ctypes, "CDLL", no_library)
+    assert memory.keep_freed_memory() is False  # e.g. macOS or musl: their defaults stay

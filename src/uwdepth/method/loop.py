@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Callable
 
 from uwdepth.errors import UwdepthError
+from uwdepth.memory import keep_freed_memory
 from uwdepth.models.checkpoint import load_state, save_state
 
 
@@ -69,9 +70,12 @@ def resumable_loop(step_fn: Callable[[int], dict], schedule: Schedule, checkpoin
     at every checkpoint and the last step, before the checkpoint is written, its scores logged as
     "val/<name>"; on_start(step) once, with the step training starts from. Returns the summary:
     steps, resumed_from, seconds (validation included), mean frames/s of the training steps, the
-    last logged terms ("final") and the last validation scores ("val")."""
+    last logged terms ("final") and the last validation scores ("val"). The process keeps the
+    memory its tensors free from then on (:func:`uwdepth.memory.keep_freed_memory`), since every
+    step allocates the same again."""
     from tqdm import tqdm
 
+    keep_freed_memory()
     start, terms, val = 0, {}, {}
     state = checkpoint.load()
     if state is not None:

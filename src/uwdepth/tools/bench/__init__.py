@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from uwdepth.config import ModelConfig, SyntheticConfig
+from uwdepth.memory import keep_freed_memory
 from uwdepth.tools.bench import measure
 from uwdepth.tools.bench.markdown import bench_markdown
 from uwdepth.tools.bench.pipeline import bench_dvc, bench_end_to_end
@@ -78,9 +79,10 @@ def measure_all(tiny: bool, paper_size: bool, previous: dict, against: str = BEF
     previous: the last bench.json, whose slow 640x480 figure stays until re-measured; against: the
     commit whose default step today's is timed against (skipped in tiny runs and outside a git checkout)."""
     rounds = 2 if tiny else 8
+    keeps = keep_freed_memory()  # every side measured in this process allocates as training does
     size, counted_size = ((32, 64), (32, 64)) if tiny else ((64, 96), (96, 128))
     paper_batch = 2 if tiny else 8
-    results = {"machine": measure.machine(),
+    results = {"machine": {**measure.machine(), "keeps_freed_memory": keeps},
                "matmul_gflop_s": measure.matmul_gflops(256 if tiny else 1024, 0.2 if tiny else 1.5)}
     results["train_default"] = measure.bench_training(ModelConfig(), *size, 8, rounds)
     results["train_paper"] = measure.bench_training(PAPER_MODEL, *counted_size, paper_batch, max(2, rounds // 4))
@@ -94,6 +96,7 @@ def measure_all(tiny: bool, paper_size: bool, previous: dict, against: str = BEF
         except (OSError, RuntimeError, subprocess.CalledProcessError) as err:
             results["against_commit"] = {"note": f"not measured: {err}"}
         results["processes"] = measure.bench_processes()
+        results["allocator"] = measure.bench_allocator()
     results["train_paper"]["peak_rss_mb"] = measure.peak_rss_per_side("paper", *counted_size, paper_batch)
     results["data"] = measure.bench_data(*size, 8, rounds)
     results["rendering"] = measure.bench_rendering(

@@ -19,7 +19,9 @@ def bench_markdown(results: dict) -> str:
     """The whole report: the machine, one table row per measurement, the profile and stage times."""
     host = results["machine"]
     lines = ["# Benchmark", "", f"Machine: {host['cores']} cores, {host['cpu']}, torch {host['torch']}, "
-             f"{host['threads']} threads" + (f", GPU {host['gpu']}" if "gpu" in host else ", no GPU") + ".", "",
+             f"{host['threads']} threads" + (f", GPU {host['gpu']}" if "gpu" in host else ", no GPU") + "."
+             + (" Every side measured in the benchmark's own process keeps freed memory, as training does."
+                if host.get("keeps_freed_memory") else ""), "",
              "| what | measured | target |", "|---|---|---|"]
     lines += _training_rows(results)
     lines += _speedup_rows(results)
@@ -33,7 +35,7 @@ def bench_markdown(results: dict) -> str:
               "Where a default training step spends its CPU time (self time, top ops):", "",
               "| op | share |", "|---|---|"]
     lines += [f"| `{op['op']}` | {op['share_%']}% |" for op in results["train_default"]["profile"]]
-    lines += _lever_rows(results.get("levers"), results.get("processes"))
+    lines += _lever_rows(results.get("levers"), results.get("processes"), results.get("allocator"))
     stages = results["end_to_end"].get("stages")
     if stages:
         lines += ["", "End-to-end time per stage:", "", "| stage | seconds |", "|---|---|"]
@@ -100,7 +102,7 @@ LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
 
 
-def _lever_rows(levers: dict | None, processes: dict | None) -> list[str]:
+def _lever_rows(levers: dict | None, processes: dict | None, allocator: dict | None = None) -> list[str]:
     """One row per lever of the default step, its measured effect and whether training uses it."""
     if not levers:
         return []
@@ -124,6 +126,10 @@ def _lever_rows(levers: dict | None, processes: dict | None) -> list[str]:
                      f"{processes[f'one_process_{cores}_threads_frames_per_s']:.1f} frames/s | "
                      f"{processes['three_processes_1_thread_frames_per_s'] / processes[f'one_process_{cores}_threads_frames_per_s']:.2f}x "
                      "| 0 | kept: a train stage runs its seeds side by side |")
+    for key, side in sorted((allocator or {}).items()):
+        lines.append(f"| allocator: freed memory kept in the process (`uwdepth.memory`), {key[-1]} thread(s), fresh "
+                     f"processes | {side['keep_s']:.3f} vs {side['default_s']:.3f} | {side['speedup']:.2f}x | 0 | kept: "
+                     "training's loop sets it |")
     return lines
 
 

@@ -322,13 +322,29 @@ def machine() -> dict:
 STEP_PROBE = Path(__file__).with_name("step_probe.py")
 
 
-def _probe_step(src: Path, threads: int, steps: int) -> dict:
+def _probe_step(src: Path, threads: int, steps: int, keep: bool = False) -> dict:
     env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": str(threads)}
-    result = subprocess.run([sys.executable, str(STEP_PROBE), str(threads), str(steps)], env=env,
-                            capture_output=True, text=True, timeout=1800)
+    result = subprocess.run([sys.executable, str(STEP_PROBE), str(threads), str(steps)] + (["keep"] if keep else []),
+                            env=env, capture_output=True, text=True, timeout=1800)
     if result.returncode != 0:
         raise RuntimeError(f"step probe on {src} failed: {result.stderr.strip().splitlines()[-1:]}")
     return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def bench_allocator(threads: tuple[int, ...] = (1, 2), rounds: int = 3, steps: int = 10) -> dict:
+    """The default step in fresh processes with and without keeping freed memory in the process
+    (``uwdepth.memory``, which training's loop applies), alternating. Returns per thread count the
+    median seconds per step of each side and the speedup."""
+    here = Path(__file__).resolve().parents[3]
+    out = {}
+    for n in threads:
+        seen = {"keep": [], "default": []}
+        for _ in range(rounds):
+            for side in seen:
+                seen[side].append(_probe_step(here, n, steps, keep=side == "keep")["seconds_per_step"])
+        keep, default = float(np.median(seen["keep"])), float(np.median(seen["default"]))
+        out[f"threads{n}"] = {"keep_s": keep, "default_s": default, "speedup": default / keep}
+    return out
 
 
 def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: int = 5, steps: int = 10) -> dict:
@@ -347,13 +363,13 @@ def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: in
         subprocess.run(["git", "archive", "-o", str(archive), commit, "src"], cwd=here.parent, check=True)
         with tarfile.open(archive) as tar:
             tar.extractall(tmp, filter="data")
-        sides = {"before": Path(tmp) / "src", "now": here}
+        sides = {"before": Path(tmp) / "src", "now": here}  # each as its training ran: now keeps freed memory
         for n in threads:
             seen = {side: [] for side in sides}
             losses = {}
             for _ in range(rounds):
                 for side, src in sides.items():
-                    probe = _probe_step(src, n, steps)
+                    probe = _probe_step(src, n, steps, keep=side == "now")
                     seen[side].append(probe["seconds_per_step"])
                     losses[side] = probe["loss"]
             before, now = float(np.median(seen["before"])), float(np.median(seen["now"]))
@@ -430,11 +446,11 @@ def bench_processes(steps: int = 6) -> dict:
     cores = len(os.sched_getaffinity(0))
     env = {**os.environ, "PYTHONPATH": str(here), "OMP_NUM_THREADS": "1"}
     start = time.perf_counter()
-    children = [subprocess.Popen([sys.executable, str(STEP_PROBE), "1", str(steps)], env=env, stdout=subprocess.PIPE,
-                                 text=True) for _ in range(3)]
+    children = [subprocess.Popen([sys.executable, str(STEP_PROBE), "1", str(steps), "keep"], env=env,
+                                 stdout=subprocess.PIPE, text=True) for _ in range(3)]
     per_step = [json.loads(c.communicate(timeout=1800)[0].strip().splitlines()[-1])["seconds_per_step"] for c in children]
     side_by_side = 3 * 8 / float(np.median(per_step))
-    one = _probe_step(here, cores, steps)["seconds_per_step"]
+    one = _probe_step(here, cores, steps, keep=True)["seconds_per_step"]
     return {"three_processes_1_thread_frames_per_s": side_by_side, f"one_process_{cores}_threads_frames_per_s": 8 / one,
             "wall_s": time.perf_counter() - start, "cores": cores}
 

@@ -4,7 +4,10 @@ Run as a script with PYTHONPATH naming a source tree, so that the same harness t
 and an earlier commit's (``measure.bench_against_commit``). It uses only the API every version
 since the one-schema refactor has: ``training_losses``, ``build_networks`` and the config classes.
 
-    python step_probe.py THREADS STEPS  ->  one JSON line: median seconds per step, the loss
+    python step_probe.py THREADS STEPS [keep]  ->  one JSON line: median seconds per step, the loss
+
+With ``keep`` the process first keeps the memory its tensors free (``uwdepth.memory``), as
+training's loop does since that module exists; earlier commits' training did not.
 """
 
 import sys
@@ -17,7 +20,11 @@ import time  # noqa: E402
 import torch  # noqa: E402
 
 
-def main(threads: int, steps: int) -> dict:
+def main(threads: int, steps: int, keep: bool = False) -> dict:
+    if keep:
+        from uwdepth.memory import keep_freed_memory
+
+        keep_freed_memory()
     from uwdepth.config import CorrConfig, LossConfig, LvwConfig, ModelConfig
     from uwdepth.method.train import training_losses
     from uwdepth.models.build import build_networks
@@ -45,10 +52,10 @@ def main(threads: int, steps: int) -> dict:
             p.grad = None
         if k >= 2:  # two warm-up steps
             times.append(time.perf_counter() - start)
-        value = float(out["loss"])
+        value = float(out["loss"].detach())
     times.sort()
     return {"seconds_per_step": times[len(times) // 2], "loss": value}
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(int(sys.argv[1]), int(sys.argv[2]))))
+    print(json.dumps(main(int(sys.argv[1]), int(sys.argv[2]), sys.argv[3:] == ["keep"])))
