@@ -285,3 +285,21 @@ def test_large_maps_inference_and_the_default_networks_keep_nn_conv2d():
             module.register_forward_hook(lambda m, args, out: taken.append(m._matmul_backward(args[0])))
     wide(torch.rand(8, 3, 64, 96))
     assert sum(taken) >= 3
+
+
+def test_split_batches_restores_what_it_found_and_refuses_bad_splits():
+    from uwdepth.models.batchnorm import SplitBatchNorm2d, split_batches
+
+    net = PoseNet(18, width=0.25)
+    layers = [m for m in net.modules() if isinstance(m, SplitBatchNorm2d)]
+    with split_batches(net, 2):
+        with split_batches(net.encoder, 3):
+            assert {m.splits for m in layers} == {3}
+        assert {m.splits for m in layers} == {2}
+    assert {m.splits for m in layers} == {1}
+    with pytest.raises(ValueError, match="splits must be"):
+        with split_batches(net, 0):
+            pass
+    net.eval()
+    with pytest.raises(ValueError, match="does not split into 2"):
+        net(torch.rand(3, 6, SMALL_H, SMALL_W), pairs=2)

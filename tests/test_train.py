@@ -210,16 +210,32 @@ def test_a_seed_draws_the_same_batches_flips_and_jitter_in_every_row(tiny_cache,
     assert seeds_seen[0::2] == seeds_seen[1::2]  # the same jitter draws
 
 
-def test_training_keeps_freed_memory_where_the_c_library_allows(monkeypatch):
+def test_training_keeps_freed_memory_where_the_c_library_allows(monkeypatch, tmp_path):
     import ctypes
     import platform
 
     from uwdepth import memory
+    from uwdepth.method import loop
 
+    memory.keep_freed_memory.cache_clear()
     assert memory.keep_freed_memory() is (platform.libc_ver()[0] == "glibc")
 
     def no_library(*args, **kwargs):
         raise OSError("no C library")
 
-    monkeypatch.setattr(ctypes, "CDLL", no_library)
-    assert memory.keep_freed_memory() is False  # e.g. macOS or musl: their defaults stay
+    memory.keep_freed_memory.cache_clear()
+    with monkeypatch.context() as patch:
+        patch.setattr(ctypes, "CDLL", no_library)
+        assert memory.keep_freed_memory() is False  # e.g. macOS or musl: their defaults stay
+    memory.keep_freed_memory.cache_clear()
+    with monkeypatch.context() as patch:
+        patch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
+        assert memory.keep_freed_memory() is False  # the user's own settings win
+    memory.keep_freed_memory.cache_clear()
+
+    calls = []
+    monkeypatch.setattr(loop, "keep_freed_memory", lambda: calls.append(1) or True)
+    loop.resumable_loop(lambda step: {"loss": 0.0}, loop.Schedule(steps=2, checkpoint_every=2, log_every=1, frames=1),
+                        loop.Checkpoint(tmp_path / "state.pt", "fingerprint"), snapshot=dict,
+                        restore=lambda state: None, progress=False)
+    assert calls == [1]  # the training loop sets it, once

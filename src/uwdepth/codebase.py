@@ -90,7 +90,7 @@ def import_closure(entry: Path, package_root: Path = PACKAGE_ROOT) -> set[Path]:
 def is_exempt(path: Path, package_root: Path = PACKAGE_ROOT) -> bool:
     """Plumbing that cannot change an output (see EXEMPT), and the top package's __init__."""
     path = Path(path).resolve()
-    return path.name in EXEMPT or path == package_root / "__init__.py"
+    return path in {package_root / name for name in EXEMPT} or path == package_root / "__init__.py"
 
 
 def code_fingerprint(files: set[Path] | list[Path], package_root: Path = PACKAGE_ROOT) -> str:

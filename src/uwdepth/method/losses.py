@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch.autograd.function import once_differentiable
 
 from uwdepth.config import LossConfig
 
@@ -61,6 +62,7 @@ class _SsimFromMoments(torch.autograd.Function):
         return ((1 - ssim) / 2).clamp_(0, 1)
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad):
         mu_x, mu_y, a1, a2, b1, b2, denominator, ssim = ctx.saved_tensors
         loss = (1 - ssim) / 2

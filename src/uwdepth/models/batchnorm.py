@@ -37,11 +37,14 @@ class SplitBatchNorm2d(nn.BatchNorm2d):
 def split_batches(module: nn.Module, splits: int) -> Iterator[None]:
     """Within the block, every :class:`SplitBatchNorm2d` in ``module`` treats its input as
     ``splits`` stacked batches of equal size."""
+    if splits < 1:
+        raise ValueError(f"splits must be >= 1, got {splits}")
     layers = [layer for layer in module.modules() if isinstance(layer, SplitBatchNorm2d)]
+    before = [layer.splits for layer in layers]
     for layer in layers:
         layer.splits = splits
     try:
         yield
     finally:
-        for layer in layers:
-            layer.splits = 1
+        for layer, value in zip(layers, before):
+            layer.splits = value

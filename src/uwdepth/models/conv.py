@@ -2,7 +2,7 @@
 
 On CPU, oneDNN's weight-gradient kernel is slow when the gradient reduces over few output
 positions and many weight rows: ResNet-18's last stage at 64x96 input (512 channels on a 2x3
-map, batch 8) takes about 23 ms there against 3 ms as an unfold and one GEMM (README, Speed;
+map, batch 8) takes 23-41 ms there against 3-4 ms as an unfold and one GEMM (README, Speed;
 reports/bench.md times the whole step with and without it). :class:`Conv2d` takes that route
 only for such shapes and is ``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict
 keys, same forward. The default networks at the default batch never meet such a shape; a wide
@@ -55,7 +55,8 @@ def _weight_grad(grad: torch.Tensor, x: torch.Tensor, weight: torch.Tensor, stri
 
 class _MatmulWeightGradConv(torch.autograd.Function):
     """conv2d (groups 1, dilation 1) whose backward computes the weight gradient as
-    grad_out [O, B*L] @ unfold(x) [B*L, C*kh*kw]; the input gradient stays oneDNN's."""
+    grad_out [O, B*L] @ the input's patches [B*L, C*kh*kw] ([B*L, kh*kw*C] for a channels_last
+    weight, see :func:`_weight_grad`); the input gradient stays oneDNN's."""
 
     @staticmethod
     def forward(ctx, x, weight, bias, stride, padding):

@@ -118,6 +118,8 @@ class PoseNet(nn.Module):
         check_image_size(pair, "frame pair")
         if pair.shape[1] != 6:
             raise ValueError(f"frame pair must have 6 channels (two RGB frames), got {pair.shape[1]}")
+        if pairs < 1 or pair.shape[0] % pairs:
+            raise ValueError(f"a batch of {pair.shape[0]} frame pairs does not split into {pairs} equal batches")
         with split_batches(self.encoder, pairs):
             features = self.encoder(pair)
         axisangle, translation = self.decoder([features])

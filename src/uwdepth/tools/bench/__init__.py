@@ -54,6 +54,7 @@ def main(argv=None) -> int:
         print(json.dumps(measure.paper_probe(int(h), int(w), int(b), float(limit))))
         return 0
     if args.rss_probe:  # a child process of measure.peak_rss_per_side
+        keep_freed_memory()  # as training allocates
         h, w, b = args.probe_size
         model = PAPER_MODEL if args.probe_config == "paper" else ModelConfig()
         print(json.dumps(measure.bench_training(model, h, w, b, 1, probe=args.rss_probe)))

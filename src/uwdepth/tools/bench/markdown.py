@@ -65,9 +65,12 @@ def _speedup_rows(results: dict) -> list[str]:
     for key in ("threads1", "threads2"):
         if key in before:
             b = before[key]
-            lines.append(f"| default step vs commit {before['commit']} ({key[-1]} thread(s), fresh processes, "
-                         f"alternating) | {b['now_frames_per_s']:.1f} vs {b['before_frames_per_s']:.1f} frames/s = "
-                         f"**{b['speedup']:.2f}x**; losses {b['loss_now']:.6f} vs {b['loss_before']:.6f} | "
+            same = (f"; with befb018 given the same allocator setting {b['speedup_same_allocator']:.2f}x"
+                    if "speedup_same_allocator" in b else "")
+            lines.append(f"| default step vs commit {before['commit']} ({key.removeprefix('threads')} thread(s), fresh processes, "
+                         f"alternating, each as its training runs: ours keeps freed memory) | "
+                         f"{b['now_frames_per_s']:.1f} vs {b['before_frames_per_s']:.1f} frames/s = "
+                         f"**{b['speedup']:.2f}x**{same}; losses {b['loss_now']:.6f} vs {b['loss_before']:.6f} | "
                          f"{_target(b['speedup'], 1.5)} |")
     if "note" in before:
         lines.append(f"| default step vs an earlier commit | {before['note']} | - |")
@@ -99,6 +102,7 @@ def _speedup_rows(results: dict) -> list[str]:
 LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                   "bf16_autocast": "not kept on CPU (used on CUDA only)",
                   "pose_one_call": "kept: each pair keeps its own batch-norm statistics, the same computation",
+                  "ssim_by_hand": "kept: SSIM's backward written out (losses._SsimFromMoments)",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
 
 
@@ -107,8 +111,9 @@ def _lever_rows(levers: dict | None, processes: dict | None, allocator: dict | N
     if not levers:
         return []
     lines = ["", "Levers of the default step (resnet18 x0.25, 96x64, batch 8, the full method's loss), each "
-             "against the step without any of them (NCHW, one pose-net call per source, the eager loss), "
-             "alternating in one process:", "",
+             "against the step without any of them (NCHW, one pose-net call per source, the eager loss, autograd's "
+             "SSIM backward), "
+             "alternating in one process (the allocator: in fresh processes, the same step with and without it):", "",
              "| lever | seconds per step | speedup | loss change | kept |", "|---|---|---|---|---|"]
     for name, verdict in LEVER_VERDICTS.items():
         if name in levers:
@@ -127,7 +132,7 @@ def _lever_rows(levers: dict | None, processes: dict | None, allocator: dict | N
                      f"{processes['three_processes_1_thread_frames_per_s'] / processes[f'one_process_{cores}_threads_frames_per_s']:.2f}x "
                      "| 0 | kept: a train stage runs its seeds side by side |")
     for key, side in sorted((allocator or {}).items()):
-        lines.append(f"| allocator: freed memory kept in the process (`uwdepth.memory`), {key[-1]} thread(s), fresh "
+        lines.append(f"| allocator: freed memory kept in the process (`uwdepth.memory`), {key.removeprefix('threads')} thread(s), fresh "
                      f"processes | {side['keep_s']:.3f} vs {side['default_s']:.3f} | {side['speedup']:.2f}x | 0 | kept: "
                      "training's loop sets it |")
     return lines

@@ -322,13 +322,17 @@ def machine() -> dict:
 STEP_PROBE = Path(__file__).with_name("step_probe.py")
 
 
-def _probe_step(src: Path, threads: int, steps: int, keep: bool = False) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": str(threads)}
+def _probe_step(src: Path, threads: int, steps: int, keep: bool = False, env: dict | None = None) -> dict:
+    env = {**os.environ, **(env or {}), "PYTHONPATH": str(src), "OMP_NUM_THREADS": str(threads)}
     result = subprocess.run([sys.executable, str(STEP_PROBE), str(threads), str(steps)] + (["keep"] if keep else []),
                             env=env, capture_output=True, text=True, timeout=1800)
     if result.returncode != 0:
         raise RuntimeError(f"step probe on {src} failed: {result.stderr.strip().splitlines()[-1:]}")
     return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+# glibc's environment spelling of what uwdepth.memory.keep_freed_memory sets, for code without it
+KEEP_FREED_MEMORY_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
 
 
 def bench_allocator(threads: tuple[int, ...] = (1, 2), rounds: int = 3, steps: int = 10) -> dict:
@@ -363,18 +367,22 @@ def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: in
         subprocess.run(["git", "archive", "-o", str(archive), commit, "src"], cwd=here.parent, check=True)
         with tarfile.open(archive) as tar:
             tar.extractall(tmp, filter="data")
-        sides = {"before": Path(tmp) / "src", "now": here}  # each as its training ran: now keeps freed memory
+        # each as its training runs (now keeps freed memory), and the earlier code given the same setting
+        sides = {"before": (Path(tmp) / "src", {}), "now": (here, {}),
+                 "before_allocator": (Path(tmp) / "src", KEEP_FREED_MEMORY_ENV)}
         for n in threads:
             seen = {side: [] for side in sides}
             losses = {}
             for _ in range(rounds):
-                for side, src in sides.items():
-                    probe = _probe_step(src, n, steps, keep=side == "now")
+                for side, (src, env) in sides.items():
+                    probe = _probe_step(src, n, steps, keep=side == "now", env=env)
                     seen[side].append(probe["seconds_per_step"])
                     losses[side] = probe["loss"]
             before, now = float(np.median(seen["before"])), float(np.median(seen["now"]))
+            same = float(np.median(seen["before_allocator"]))
             out[f"threads{n}"] = {"before_s": before, "now_s": now, "speedup": before / now,
                                   "before_frames_per_s": 8 / before, "now_frames_per_s": 8 / now,
+                                  "before_allocator_s": same, "speedup_same_allocator": same / now,
                                   "loss_before": losses["before"], "loss_now": losses["now"]}
     return out
 
@@ -392,10 +400,29 @@ def _pose_per_source(pose_net, inputs: torch.Tensor, frame_ids) -> list[torch.Te
     return poses
 
 
+class _Unsaved:
+    """A stand-in for autograd's context: the SSIM forward run as plain recorded ops."""
+
+    def save_for_backward(self, *tensors):
+        pass
+
+
+def _with_autograd_ssim(step):
+    """The step with SSIM's hand-written backward off: the same forward arithmetic, recorded by
+    autograd, which then derives the backward itself (the lever "ssim_by_hand")."""
+    from uwdepth.method import losses
+
+    def run():
+        with mock.patch.object(losses._SsimFromMoments, "apply",
+                               lambda *moments: losses._SsimFromMoments.forward(_Unsaved(), *moments)):
+            return step()
+    return run
+
+
 def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_loss: bool = True) -> dict:
     """Each lever of the default step (resnet18 x0.25, the full method's loss) against the step as
-    training runs it without any of them (NCHW, one pose-net call per source, the eager loss), all
-    alternating in this process. Returns seconds per step and speedup per lever."""
+    training runs it without any of them (NCHW, one pose-net call per source, the eager loss, autograd's
+    SSIM backward), all alternating in this process. Returns seconds per step and speedup per lever."""
     import copy
 
     from uwdepth.method.losses import self_supervised_loss
@@ -410,7 +437,7 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
     channels_last.pose.to(memory_format=torch.channels_last)
     compiled = torch.compile(self_supervised_loss, dynamic=False) if compile_loss else None
 
-    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source):
+    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source, ssim_by_hand=False):
         def run():
             params = list(networks.depth.parameters()) + list(networks.pose.parameters())
             with mock.patch.object(training, "predict_poses", poses):
@@ -419,11 +446,11 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
             out["loss"].float().backward()
             for p in params:
                 p.grad = None
-            return float(out["loss"])
-        return run
+            return float(out["loss"].detach())
+        return run if ssim_by_hand else _with_autograd_ssim(run)
 
     fns = {"step": step(), "channels_last": step(channels_last), "bf16_autocast": step(autocast=True),
-           "pose_one_call": step(poses=training.predict_poses)}
+           "pose_one_call": step(poses=training.predict_poses), "ssim_by_hand": step(ssim_by_hand=True)}
     compile_s = None
     if compiled is not None:
         fns["compiled_loss"] = step(loss_fn=compiled)
