@@ -102,7 +102,7 @@ def _speedup_rows(results: dict) -> list[str]:
 LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                   "bf16_autocast": "not kept on CPU (used on CUDA only)",
                   "pose_one_call": "kept: each pair keeps its own batch-norm statistics, the same computation",
-                  "ssim_by_hand": "kept: SSIM's backward written out (losses._SsimFromMoments)",
+                  "ssim_by_hand": "kept: SSIM's backward written out (losses._SsimFromMoments); faster on SSIM alone, about even in the step (README)",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
 
 
