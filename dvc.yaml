@@ -71,6 +71,7 @@ stages:
       - src/uwdepth/codebase.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/memory.py
       - src/uwdepth/device.py
       - src/uwdepth/visualize.py
       - src/uwdepth/data/__init__.py
@@ -121,6 +122,7 @@ stages:
         - src/uwdepth/codebase.py
         - src/uwdepth/composition.py
         - src/uwdepth/config.py
+        - src/uwdepth/memory.py
         - src/uwdepth/device.py
         - src/uwdepth/visualize.py
         - src/uwdepth/data/__init__.py
@@ -260,6 +262,7 @@ stages:
       - src/uwdepth/codebase.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/memory.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
       - src/uwdepth/data/cache.py
@@ -292,6 +295,7 @@ stages:
       - src/uwdepth/codebase.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/memory.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py

@@ -15,10 +15,9 @@ from pathlib import Path
 PACKAGE = "uwdepth"
 PACKAGE_ROOT = Path(__file__).resolve().parent
 
-# Plumbing that cannot change an output: the error types, the allocator setting (memory.py: where
-# freed bytes go, never what is computed) and (see is_exempt) the package's face. atomic.py is not
-# among them: its to_json formats every metrics file.
-EXEMPT = frozenset({"errors.py", "memory.py"})
+# Plumbing that cannot change an output: the error types and (see is_exempt) the package's face.
+# atomic.py is not among them: its to_json formats every metrics file.
+EXEMPT = frozenset({"errors.py"})
 
 
 def module_file(name: str, package_root: Path = PACKAGE_ROOT) -> Path | None:
