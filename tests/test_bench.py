@@ -1,5 +1,7 @@
 import json
 
+import torch
+
 from uwdepth.tools import bench
 
 
@@ -12,3 +14,6 @@ def test_tiny_benchmark_runs_and_states_every_target(tmp_path):
     for row in ("training step, default", "loader from the cache", "homomorphic filter", "inference batch1"):
         assert row in text
     assert text.count("met (target") + text.count("NOT met (target") >= 4
+    if torch.get_num_threads() >= 2:  # the networks side by side, as training runs them, and the lever's rows
+        assert sum(results["train_default"]["lanes"]) == torch.get_num_threads()
+        assert "lanes" in results["levers"] and "side by side" in text

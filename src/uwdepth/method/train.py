@@ -31,6 +31,7 @@ from uwdepth.data.layout import training_targets
 from uwdepth.device import select_device
 from uwdepth.errors import UwdepthError
 from uwdepth.method.geometry import backproject, pose_from_parameters, project
+from uwdepth.method.lanes import NetworkLanes, lanes_for
 from uwdepth.method.loop import Checkpoint, Schedule, resumable_loop
 from uwdepth.method.losses import self_supervised_loss
 from uwdepth.method.validation import KeptWeights, ValSet, validation_pass
@@ -199,19 +200,28 @@ def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tu
 
 def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, loss: LossConfig,
                     model: ModelConfig, frame_ids: tuple[int, ...], noise_generator: torch.Generator | None = None,
-                    autocast: bool = False, loss_fn: Callable[..., dict] = self_supervised_loss) -> dict[str, torch.Tensor]:
+                    autocast: bool = False, loss_fn: Callable[..., dict] = self_supervised_loss,
+                    lanes: NetworkLanes | None = None) -> dict[str, torch.Tensor]:
     """One self-supervised step's loss terms for a batch (see :class:`Batcher`).
 
     All scales and sources are warped in a single ``grid_sample`` call: the
     lower-scale disparities are upsampled to full resolution first (Monodepth2).
     loss_fn: :func:`self_supervised_loss` or a compiled copy of it (the benchmark's lever).
+    lanes: run the two networks side by side (CPU, no autocast); the step's backward is then
+    ``lanes.backward(loss)`` (:mod:`uwdepth.method.lanes`).
     """
     inputs, targets = batch["inputs"], batch["targets"]
     B, Fn, _, H, W = inputs.shape
     S, n_src = len(SCALES), Fn - 1
+    if lanes is not None and autocast:
+        raise ValueError("network lanes run without autocast (it does not carry into their threads)")
     with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=autocast):
-        outputs = depth_net(inputs[:, 0])
-        poses = predict_poses(pose_net, inputs, frame_ids)
+        if lanes is None:
+            outputs = depth_net(inputs[:, 0])
+            poses = predict_poses(pose_net, inputs, frame_ids)
+        else:
+            outputs, poses = lanes.forward(lambda: depth_net(inputs[:, 0]),
+                                           lambda: predict_poses(pose_net, inputs, frame_ids))
     disps = [outputs[("disp", s)].float() for s in SCALES]
     full = torch.cat([d if d.shape[-2:] == (H, W) else
                       F.interpolate(d, size=(H, W), mode="bilinear", align_corners=False) for d in disps])
@@ -285,10 +295,13 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
                  for k, v in batcher.batch(step, per_rank, run.seed, rows, rank).items()}
         noise = torch.Generator().manual_seed(hash((run.seed, step)) & 0x7FFFFFFF)
         out = training_losses(opt.depth_model, opt.pose_model, batch, run.loss, run.model, run.frame_ids, noise,
-                              autocast)
+                              autocast, lanes=lanes)
         checkpoint.guard(step, _all_ranks_finite(out["loss"], world), "loss", out)
         opt.optimizer.zero_grad(set_to_none=True)
-        out["loss"].backward()
+        if lanes is None:
+            out["loss"].backward()
+        else:
+            lanes.backward(out["loss"])
         grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
         checkpoint.guard(step, bool(torch.isfinite(grad_norm)), "gradients", out)
         opt.optimizer.step()
@@ -305,9 +318,10 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         opt.restore(state)
         kept.restore(state)
 
-    summary = resumable_loop(step_fn, Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world),
-                             checkpoint, snapshot, restore, log_step if log is not None and main else None,
-                             on_start if main else None, progress=progress and main, validate=validate)
+    with lanes_for(device, run.model, world) as lanes:  # the networks side by side where that pays
+        summary = resumable_loop(step_fn, Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world),
+                                 checkpoint, snapshot, restore, log_step if log is not None and main else None,
+                                 on_start if main else None, progress=progress and main, validate=validate)
     if main:
         summary["kept"] = kept.apply(nets.depth, nets.pose, run.steps)
         # The first scene's camera at training resolution: what predict falls back on.

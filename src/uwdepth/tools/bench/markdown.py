@@ -32,7 +32,8 @@ def bench_markdown(results: dict) -> str:
     if "gpu" in results:
         lines += ["", f"GPU: {results['gpu']['note']}."]
     lines += ["", f"Peak RSS of the benchmark process: {results['peak_rss_mb']:.0f} MB.", "",
-              "Where a default training step spends its CPU time (self time, top ops):", "",
+              "Where a default training step spends its CPU time (self time, top ops; the networks one after the "
+              "other, since the profiler sees only its own thread):", "",
               "| op | share |", "|---|---|"]
     lines += [f"| `{op['op']}` | {op['share_%']}% |" for op in results["train_default"]["profile"]]
     lines += _lever_rows(results.get("levers"), results.get("processes"), results.get("allocator"))
@@ -90,6 +91,12 @@ def _speedup_rows(results: dict) -> list[str]:
                          f"{MATMUL_RATIO} x B*H_out*W_out) vs oneDNN's | {ours_s:.3f} vs {md2['onednn_weight_grads_s']:.3f}"
                          f" s per step = **{md2['onednn_weight_grads_s'] / ours_s:.2f}x** | kept (the default "
                          f"width never has such maps) |")
+        if md2.get("one_after_another_s"):
+            lanes = md2["lanes"]
+            lines.append(f"| lever at full width: the depth and pose networks side by side ({lanes[0]} and {lanes[1]} "
+                         f"thread(s), the loss on all) vs one after the other on every thread | {ours_s:.3f} vs "
+                         f"{md2['one_after_another_s']:.3f} s per step = **{md2['one_after_another_s'] / ours_s:.2f}x** "
+                         "| kept: CPU training with >= 2 threads per run |")
         if "pose_per_source_s" in md2:
             lines.append(f"| lever at full width: both sources' pairs in one pose-net call (batch norm per pair) vs "
                          f"one call per source | {ours_s:.3f} vs {md2['pose_per_source_s']:.3f} s per step = "
@@ -103,6 +110,7 @@ LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                   "bf16_autocast": "not kept on CPU (used on CUDA only)",
                   "pose_one_call": "kept: each pair keeps its own batch-norm statistics, the same computation",
                   "ssim_by_hand": "kept: SSIM's backward written out (losses._SsimFromMoments); faster on SSIM alone, about even in the step (README)",
+                  "lanes": "kept: CPU training with >= 2 threads per run runs the two networks side by side (uwdepth.method.lanes)",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
 
 

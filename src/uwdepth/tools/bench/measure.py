@@ -21,6 +21,7 @@ import torch
 from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig, SyntheticConfig
 from uwdepth.data import augment
 from uwdepth.method import train as training
+from uwdepth.method.lanes import NetworkLanes, lanes_for
 from uwdepth.method.train import Batcher, predict_poses, training_losses
 from uwdepth.models import conv
 from uwdepth.models.build import build_networks
@@ -81,10 +82,11 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
         if device.type == "cuda":
             torch.cuda.synchronize()
 
-    def project_step():
+    def project_step(lanes: NetworkLanes | None = None):
         gen = torch.Generator().manual_seed(1)
-        loss = training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, gen, autocast=bf16)["loss"]
-        loss.backward()
+        loss = training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, gen, autocast=bf16,
+                               lanes=lanes)["loss"]
+        loss.backward() if lanes is None else lanes.backward(loss)
         for p in params:
             p.grad = None
         sync()
@@ -100,19 +102,25 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
         return loss
 
     ours, ref = _both_losses(nets, batch, model, frame_ids, noise)
-    if probe is not None:  # a child process measuring one side's peak memory
-        for _ in range(3):
-            (project_step if probe == "project" else reference_step)()
-        return {"peak_rss_mb": peak_rss_mb()}
-    seconds = _alternate({"project": project_step, "reference": reference_step}, rounds)
+    with lanes_for(device, model) as lanes:  # the networks side by side where training runs them so
+        def as_trained():
+            return project_step(lanes)
+
+        if probe is not None:  # a child process measuring one side's peak memory
+            for _ in range(3):
+                (as_trained if probe == "project" else reference_step)()
+            return {"peak_rss_mb": peak_rss_mb()}
+        seconds = _alternate({"project": as_trained, "reference": reference_step}, rounds)
+    # The profiler and the FLOP counter see only the calling thread: both take the step without the
+    # lanes, the same ops one after the other.
+    profile = _profile(project_step)
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:
         project_step()
     flops = counter.get_total_flops()
-    profile = _profile(project_step)
     return {"device": str(device), "bf16_autocast": bf16, "height": height, "width": width, "batch": batch_size,
-            "encoder": model.encoder,
+            "lanes": list(lanes.threads) if lanes is not None else None, "encoder": model.encoder,
             "decoder": model.decoder, "width_multiplier": model.width,
             "project_frames_per_s": batch_size / seconds["project"],
             "reference_frames_per_s": batch_size / seconds["reference"],
@@ -437,28 +445,33 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
     channels_last.pose.to(memory_format=torch.channels_last)
     compiled = torch.compile(self_supervised_loss, dynamic=False) if compile_loss else None
 
-    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source, ssim_by_hand=False):
+    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source, ssim_by_hand=False,
+             lanes=None):
         def run():
             params = list(networks.depth.parameters()) + list(networks.pose.parameters())
             with mock.patch.object(training, "predict_poses", poses):
                 out = training_losses(networks.depth, networks.pose, batch, loss, model, frame_ids,
-                                      torch.Generator().manual_seed(1), autocast=autocast, loss_fn=loss_fn)
-            out["loss"].float().backward()
+                                      torch.Generator().manual_seed(1), autocast=autocast, loss_fn=loss_fn, lanes=lanes)
+                loss_value = out["loss"].float()
+                loss_value.backward() if lanes is None else lanes.backward(loss_value)
             for p in params:
                 p.grad = None
             return float(out["loss"].detach())
         return run if ssim_by_hand else _with_autograd_ssim(run)
 
-    fns = {"step": step(), "channels_last": step(channels_last), "bf16_autocast": step(autocast=True),
-           "pose_one_call": step(poses=training.predict_poses), "ssim_by_hand": step(ssim_by_hand=True)}
-    compile_s = None
-    if compiled is not None:
-        fns["compiled_loss"] = step(loss_fn=compiled)
-        start = time.perf_counter()
-        fns["compiled_loss"]()
-        compile_s = time.perf_counter() - start
-    losses = {k: fn() for k, fn in fns.items()}
-    seconds = _alternate(fns, rounds)
+    with lanes_for(torch.device("cpu"), model) as lanes:
+        fns = {"step": step(), "channels_last": step(channels_last), "bf16_autocast": step(autocast=True),
+               "pose_one_call": step(poses=training.predict_poses), "ssim_by_hand": step(ssim_by_hand=True)}
+        if lanes is not None:
+            fns["lanes"] = step(lanes=lanes)
+        compile_s = None
+        if compiled is not None:
+            fns["compiled_loss"] = step(loss_fn=compiled)
+            start = time.perf_counter()
+            fns["compiled_loss"]()
+            compile_s = time.perf_counter() - start
+        losses = {k: fn() for k, fn in fns.items()}
+        seconds = _alternate(fns, rounds)
     out = {name: {"seconds": s, "speedup": seconds["step"] / s, "loss_diff": abs(losses[name] - losses["step"])}
            for name, s in seconds.items()}
     out["compile_first_call_s"] = compile_s
@@ -491,20 +504,24 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
     model = ModelConfig(width=1.0, pose_width=1.0)
     loss = LossConfig(alpha=0.15, automask=True)  # Monodepth2's: 0.85 SSIM + 0.15 L1, automasking
     try:
-        with monodepth2_imports() as trainer:
+        with monodepth2_imports() as trainer, lanes_for(torch.device("cpu"), model) as lanes:  # ours as training runs it
             original = monodepth2_step(trainer, batch["inputs"], batch["K"])
             nets = build_networks(model)
             nets.depth.to(memory_format=torch.channels_last)  # as training runs them
             nets.pose.to(memory_format=torch.channels_last)
             params = list(nets.depth.parameters()) + list(nets.pose.parameters())
 
-            def ours() -> float:
+            def ours(lanes: NetworkLanes | None = lanes) -> float:
                 out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
-                                      torch.Generator().manual_seed(1))
-                out["loss"].backward()
+                                      torch.Generator().manual_seed(1), lanes=lanes)
+                out["loss"].backward() if lanes is None else lanes.backward(out["loss"])
                 for p in params:
                     p.grad = None
                 return float(out["loss"].detach())
+
+            def ours_one_after_another() -> float:
+                """The lever off: both networks on every thread, one after the other."""
+                return ours(None)
 
             def ours_onednn_weight_grads() -> float:
                 """The lever off: every weight gradient from oneDNN, small maps included."""
@@ -520,22 +537,30 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
                     return ours()
 
             def networks_alone() -> float:
-                """The floor of any loss: both networks' forward and backward, a trivial loss."""
-                outputs = nets.depth(batch["inputs"][:, 0])
-                poses = predict_poses(nets.pose, batch["inputs"], (0, -1, 1))
+                """The floor of any loss: both networks' forward and backward (as ours runs them), a trivial loss."""
+                def depth():
+                    return nets.depth(batch["inputs"][:, 0])
+
+                def pose():
+                    return predict_poses(nets.pose, batch["inputs"], (0, -1, 1))
+
+                outputs, poses = (depth(), pose()) if lanes is None else lanes.forward(depth, pose)
                 total = sum(v.mean() for v in outputs.values()) + sum(T.mean() for T in poses)
-                total.backward()
+                total.backward() if lanes is None else lanes.backward(total)
                 for p in params:
                     p.grad = None
                 return float(total.detach())
 
-            seconds = _alternate({"monodepth2": original, "uwdepth": ours,
-                                  "onednn_weight_grads": ours_onednn_weight_grads,
-                                  "pose_per_source": ours_pose_per_source, "networks": networks_alone}, rounds)
+            sides = {"monodepth2": original, "uwdepth": ours, "onednn_weight_grads": ours_onednn_weight_grads,
+                     "pose_per_source": ours_pose_per_source, "networks": networks_alone}
+            if lanes is not None:
+                sides["one_after_another"] = ours_one_after_another
+            seconds = _alternate(sides, rounds)
     except ImportError as err:
         return {"note": f"the monodepth2 package is not installed ({err})"}
     return {"height": height, "width": width, "batch": batch_size,
             "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
             "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"],
             "onednn_weight_grads_s": seconds["onednn_weight_grads"], "pose_per_source_s": seconds["pose_per_source"],
-            "networks_s": seconds["networks"]}
+            "networks_s": seconds["networks"], "one_after_another_s": seconds.get("one_after_another"),
+            "lanes": list(lanes.threads) if lanes is not None else None}

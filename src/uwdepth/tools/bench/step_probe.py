@@ -7,13 +7,16 @@ since the one-schema refactor has: ``training_losses``, ``build_networks`` and t
     python step_probe.py THREADS STEPS [keep]  ->  one JSON line: median seconds per step, the loss
 
 With ``keep`` the process first keeps the memory its tensors free (``uwdepth.memory``), as
-training's loop does since that module exists; earlier commits' training did not.
+training's loop does since that module exists; earlier commits' training did not. Where the tree
+has network lanes (``uwdepth.method.lanes``) and THREADS >= 2, the step runs the two networks side
+by side, as that tree's training does.
 """
 
 import sys
 
 sys.path.pop(0)  # this folder's modules must not shadow installed ones, nor the tree under test
 
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 
@@ -43,18 +46,25 @@ def main(threads: int, steps: int, keep: bool = False) -> dict:
     batch = {"inputs": frames, "targets": frames, "prior": torch.rand(B, 1, H, W, generator=g), "K": K,
              "inv_K": torch.linalg.inv(K)}
     params = list(nets.depth.parameters()) + list(nets.pose.parameters())
+    try:
+        from uwdepth.method.lanes import lanes_for
+    except ImportError:  # a tree from before the lanes
+        lanes_for = None
     times, value = [], None
-    for k in range(steps + 2):
-        start = time.perf_counter()
-        out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1), torch.Generator().manual_seed(1))
-        out["loss"].backward()
-        for p in params:
-            p.grad = None
-        if k >= 2:  # two warm-up steps
-            times.append(time.perf_counter() - start)
-        value = float(out["loss"].detach())
+    with lanes_for(torch.device("cpu"), model) if lanes_for else contextlib.nullcontext() as lanes:
+        extra = {} if lanes is None else {"lanes": lanes}
+        for k in range(steps + 2):
+            start = time.perf_counter()
+            out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
+                                  torch.Generator().manual_seed(1), **extra)
+            out["loss"].backward() if lanes is None else lanes.backward(out["loss"])
+            for p in params:
+                p.grad = None
+            if k >= 2:  # two warm-up steps
+                times.append(time.perf_counter() - start)
+            value = float(out["loss"].detach())
     times.sort()
-    return {"seconds_per_step": times[len(times) // 2], "loss": value}
+    return {"seconds_per_step": times[len(times) // 2], "loss": value, "lanes": lanes is not None}
 
 
 if __name__ == "__main__":

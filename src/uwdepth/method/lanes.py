@@ -1,0 +1,148 @@
+"""The depth and the pose network side by side, each on its own share of the cores (CPU training).
+
+Within a training step the two networks meet only in the loss: the depth network sees the target
+frame, the pose network the frame pairs. On CPU the convolutions of one small batch use a second
+core poorly (their small maps split into too little work per thread), so one process training one
+run gets more from its cores by giving each network its own: forward and backward, the networks run
+side by side on two threads, and the loss between them runs on all of the process's threads
+(reports/bench.md, the lever "networks side by side").
+
+:class:`NetworkLanes` does it. The loss is computed on detached copies of the networks' outputs;
+its backward fills those copies' gradients, from which each lane runs its own network's backward.
+The gradients are a single backward's, up to the rounding of another thread count per operation,
+and do not depend on how the two threads interleave: every run with the same thread count gives
+the same numbers.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor, wait
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator, TypeVar
+
+import torch
+
+from uwdepth.config import ModelConfig
+
+__all__ = ["NetworkLanes", "lanes_for", "networks_take_alike"]
+
+A = TypeVar("A")
+B = TypeVar("B")
+
+
+def _own_thread_count(threads: int) -> None:
+    # A thread's first parallel op sets its count from the process-wide one; trigger that first,
+    # so the count set here is the one this thread keeps.
+    torch.get_num_threads()
+    torch.set_num_threads(threads)
+
+
+def _call(grad_enabled: bool, fn: Callable[[], A]) -> A:
+    with torch.set_grad_enabled(grad_enabled):  # grad mode is per thread: take the caller's
+        return fn()
+
+
+def _detached(out: Any, roots: list, leaves: list) -> Any:
+    """out with every tensor that requires grad replaced by a detached leaf that does; the
+    originals go to roots, the leaves to leaves. out: a tensor, or a dict, list or tuple of them."""
+    if isinstance(out, torch.Tensor):
+        if not out.requires_grad:
+            return out
+        leaf = out.detach().requires_grad_()
+        roots.append(out)
+        leaves.append(leaf)
+        return leaf
+    if isinstance(out, dict):
+        return {k: _detached(v, roots, leaves) for k, v in out.items()}
+    if isinstance(out, (list, tuple)):
+        return type(out)(_detached(v, roots, leaves) for v in out)
+    return out
+
+
+def _backward_from(roots: list[torch.Tensor], leaves: list[torch.Tensor]) -> None:
+    """Backward through the graph of roots, with the gradients their detached copies received."""
+    pairs = [(root, leaf.grad) for root, leaf in zip(roots, leaves) if leaf.grad is not None]
+    if pairs:
+        torch.autograd.backward([root for root, _ in pairs], [grad for _, grad in pairs])
+
+
+class NetworkLanes:
+    """Two long-lived threads, the first with ``threads - threads // 2`` intra-op threads, the
+    second with ``threads // 2``; the caller's own count stays as it was.
+
+    ``run(first, second)`` calls both side by side and returns both results. ``forward`` and
+    ``backward`` split one training step's graph at the networks' outputs (see the module). CPU
+    only: autocast, which is per thread, is not carried into the lanes.
+    """
+
+    def __init__(self, threads: int) -> None:
+        if threads < 2:
+            raise ValueError(f"two lanes need at least 2 threads, got {threads}")
+        self.threads = (threads - threads // 2, threads // 2)
+        caller = torch.get_num_threads()
+        self._pools = [ThreadPoolExecutor(1, thread_name_prefix=f"uwdepth-lane{k}", initializer=_own_thread_count,
+                                          initargs=(n,)) for k, n in enumerate(self.threads)]
+        for pool in self._pools:  # start each thread now: setting its count also sets the process-wide one
+            pool.submit(int).result()
+        torch.set_num_threads(caller)
+        self._pending: tuple[tuple[list, list], tuple[list, list]] | None = None
+
+    def run(self, first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]:
+        """(first(), second()), each on its own lane, in the caller's grad mode. When either
+        raises, both have finished and the first lane's error (else the second's) is raised."""
+        grad = torch.is_grad_enabled()
+        futures = [pool.submit(_call, grad, fn) for pool, fn in zip(self._pools, (first, second))]
+        wait(futures)
+        return futures[0].result(), futures[1].result()
+
+    def forward(self, first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]:
+        """Like :meth:`run`, with every output tensor that requires grad detached into a leaf that
+        does; the loss is built on those, and :meth:`backward` carries its gradients on."""
+        first_out, second_out = self.run(first, second)
+        graphs = (([], []), ([], []))
+        first_out = _detached(first_out, *graphs[0])
+        second_out = _detached(second_out, *graphs[1])
+        self._pending = graphs
+        return first_out, second_out
+
+    def backward(self, loss: torch.Tensor) -> None:
+        """loss.backward() to the outputs of the last :meth:`forward`, then each lane's graph from
+        there: every parameter of both networks gets its gradient, as from one backward."""
+        if self._pending is None:
+            raise RuntimeError("NetworkLanes.backward needs a forward first")
+        graphs, self._pending = self._pending, None
+        loss.backward()
+        self.run(lambda: _backward_from(*graphs[0]), lambda: _backward_from(*graphs[1]))
+
+    def close(self) -> None:
+        for pool in self._pools:
+            pool.shutdown()
+
+    def __enter__(self) -> "NetworkLanes":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def networks_take_alike(model: ModelConfig) -> bool:
+    """Whether the depth network takes about as long as the pose network, so that side by side
+    neither lane waits long for the other: ResNet-18 with Monodepth2's decoder at the pose network's
+    width (the pose network is a ResNet-18). Measured on 2 cores: 1.08-1.19x at widths 0.25 and 1.0;
+    HRNet-18 with DiffNet's decoder at 128x96 takes 1.8x the pose network's time, and side by side
+    its step was 0.91x (NCHW) to 1.00x (channels_last) of the one after the other (README, Speed)."""
+    return model.encoder == "resnet18" and model.decoder == "monodepth2" and model.width == model.pose_width
+
+
+@contextmanager
+def lanes_for(device: torch.device, model: ModelConfig, world: int = 1) -> Iterator[NetworkLanes | None]:
+    """The lanes a training run uses: on CPU, with at least 2 intra-op threads, in a run of one
+    process (under torchrun the gradient all-reduce hangs on one backward per step), for networks
+    that take alike (:func:`networks_take_alike`). None otherwise, and the step runs both networks
+    one after the other."""
+    threads = torch.get_num_threads()
+    if device.type != "cpu" or world > 1 or threads < 2 or not networks_take_alike(model):
+        yield None
+        return
+    with NetworkLanes(threads) as lanes:
+        yield lanes
