@@ -1,4 +1,6 @@
 import threading
+import time
+from collections import namedtuple
 
 import pytest
 import torch
@@ -24,7 +26,7 @@ def test_each_lane_has_its_own_thread_count_and_the_caller_keeps_its(two_threads
         assert torch.get_num_threads() == 3
         counts = lanes.run(torch.get_num_threads, torch.get_num_threads)
         names = lanes.run(lambda: threading.current_thread().name, lambda: threading.current_thread().name)
-        assert counts == (2, 1)
+        assert counts == (2, 1) == lanes.lane_threads
         assert names[0] != names[1] and threading.current_thread().name not in names
         assert torch.get_num_threads() == 3
         assert lanes.run(torch.get_num_threads, torch.get_num_threads) == (2, 1)
@@ -34,7 +36,7 @@ def test_a_lane_that_raises_raises_in_the_caller_after_both_finish(two_threads):
     finished = []
 
     def slow():
-        torch.randn(256, 256) @ torch.randn(256, 256)
+        time.sleep(0.2)
         finished.append("second")
 
     def fails():
@@ -44,6 +46,13 @@ def test_a_lane_that_raises_raises_in_the_caller_after_both_finish(two_threads):
         with pytest.raises(ValueError, match="lane failed"):
             lanes.run(fails, slow)
         assert finished == ["second"]
+
+
+def test_the_lanes_run_at_once_and_stop_with_their_context(two_threads):
+    meet = threading.Barrier(2, timeout=10)  # one after the other, the first would wait alone and break it
+    with lanes_for(torch.device("cpu"), ModelConfig()) as lanes:
+        assert lanes.run(meet.wait, meet.wait) in ((0, 1), (1, 0))
+    assert not [t for t in threading.enumerate() if t.name.startswith("uwdepth-lane")]
 
 
 def test_lanes_take_the_callers_grad_mode(two_threads):
@@ -78,11 +87,47 @@ def test_backward_through_lanes_gives_one_backwards_gradients(two_threads):
     assert all(torch.allclose(g, e, rtol=1e-6, atol=1e-7) for g, e in zip(got, expected))
 
 
+def test_a_forward_not_carried_back_is_refused_not_half_trained(two_threads):
+    net = torch.nn.Linear(3, 2)
+    x = torch.randn(4, 3)
+    with NetworkLanes(2) as lanes:
+        a, _ = lanes.forward(lambda: net(x), lambda: None)
+        a.sum().backward()  # the leaves' gradients only: the network got none
+        assert net.weight.grad is None
+        with pytest.raises(RuntimeError, match="not carried back"):
+            lanes.forward(lambda: net(x), lambda: None)
+        lanes.discard()
+        lanes.forward(lambda: net(x), lambda: None)
+
+
+def test_namedtuples_and_errors_in_a_lanes_backward(two_threads):
+    Pair = namedtuple("Pair", "left right")
+    net = torch.nn.Linear(3, 2)
+    x = torch.randn(4, 3)
+
+    class Boom(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, t):
+            return t.clone()
+
+        @staticmethod
+        def backward(ctx, grad):
+            raise ValueError("backward failed")
+
+    with NetworkLanes(2) as lanes:
+        pair, out = lanes.forward(lambda: Pair(net(x), 1), lambda: Boom.apply(net(x)))
+        assert isinstance(pair, Pair) and pair.left.is_leaf and pair.right == 1
+        with pytest.raises(ValueError, match="backward failed"):
+            lanes.backward(pair.left.sum() + out.sum())
+
+
 def test_a_training_step_through_lanes_matches_the_step_without(two_threads):
     model = ModelConfig(width=0.25, pose_width=0.25)
     loss = LossConfig(automask=True, lvw=LvwConfig(enabled=True, kernel=3), corr=CorrConfig(enabled=True))
     torch.manual_seed(0)
     nets = build_networks(model)
+    nets.depth.to(memory_format=torch.channels_last)  # as training runs them
+    nets.pose.to(memory_format=torch.channels_last)
     B, H, W = 2, 32, 64
     frames = torch.rand(B, 3, 3, H, W, generator=torch.Generator().manual_seed(0))
     K = torch.eye(4).repeat(B, 1, 1)
@@ -114,7 +159,7 @@ def test_a_training_step_through_lanes_matches_the_step_without(two_threads):
 def test_lanes_only_where_they_pay(two_threads):
     cpu, resnet = torch.device("cpu"), ModelConfig()
     with lanes_for(cpu, resnet) as lanes:
-        assert isinstance(lanes, NetworkLanes) and lanes.threads == (1, 1)
+        assert isinstance(lanes, NetworkLanes) and lanes.lane_threads == (1, 1)
     with lanes_for(cpu, ModelConfig(width=1.0, pose_width=1.0)) as lanes:
         assert lanes is not None
     for model in (ModelConfig(encoder="hrnet18", decoder="diffnet", width=1.0, pose_width=1.0),
@@ -140,7 +185,7 @@ def test_training_uses_lanes_on_a_two_thread_cpu(two_threads, tiny_cache, tmp_pa
     real_backward = lanes_module.NetworkLanes.backward
 
     def counting_backward(self, loss):
-        used.append(self.threads)
+        used.append(self.lane_threads)
         return real_backward(self, loss)
 
     monkeypatch.setattr(lanes_module.NetworkLanes, "backward", counting_backward)

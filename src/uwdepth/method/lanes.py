@@ -5,7 +5,7 @@ frame, the pose network the frame pairs. On CPU the convolutions of one small ba
 core poorly (their small maps split into too little work per thread), so one process training one
 run gets more from its cores by giving each network its own: forward and backward, the networks run
 side by side on two threads, and the loss between them runs on all of the process's threads
-(reports/bench.md, the lever "networks side by side").
+(reports/bench.md, the lever ``lanes``).
 
 :class:`NetworkLanes` does it. The loss is computed on detached copies of the networks' outputs;
 its backward fills those copies' gradients, from which each lane runs its own network's backward.
@@ -54,6 +54,8 @@ def _detached(out: Any, roots: list, leaves: list) -> Any:
         return leaf
     if isinstance(out, dict):
         return {k: _detached(v, roots, leaves) for k, v in out.items()}
+    if isinstance(out, tuple) and hasattr(out, "_fields"):  # a namedtuple takes its fields one by one
+        return type(out)(*(_detached(v, roots, leaves) for v in out))
     if isinstance(out, (list, tuple)):
         return type(out)(_detached(v, roots, leaves) for v in out)
     return out
@@ -68,24 +70,35 @@ def _backward_from(roots: list[torch.Tensor], leaves: list[torch.Tensor]) -> Non
 
 class NetworkLanes:
     """Two long-lived threads, the first with ``threads - threads // 2`` intra-op threads, the
-    second with ``threads // 2``; the caller's own count stays as it was.
+    second with ``threads // 2`` (``lane_threads``); the caller's own count stays as it was.
 
     ``run(first, second)`` calls both side by side and returns both results. ``forward`` and
     ``backward`` split one training step's graph at the networks' outputs (see the module). CPU
-    only: autocast, which is per thread, is not carried into the lanes.
+    only: autocast, which is per thread, is not carried into the lanes. Raises RuntimeError where
+    threads cannot keep counts of their own (a parallel backend other than OpenMP).
     """
 
     def __init__(self, threads: int) -> None:
         if threads < 2:
             raise ValueError(f"two lanes need at least 2 threads, got {threads}")
-        self.threads = (threads - threads // 2, threads // 2)
+        self.lane_threads = (threads - threads // 2, threads // 2)
         caller = torch.get_num_threads()
-        self._pools = [ThreadPoolExecutor(1, thread_name_prefix=f"uwdepth-lane{k}", initializer=_own_thread_count,
-                                          initargs=(n,)) for k, n in enumerate(self.threads)]
-        for pool in self._pools:  # start each thread now: setting its count also sets the process-wide one
-            pool.submit(int).result()
-        torch.set_num_threads(caller)
+        self._pools: list[ThreadPoolExecutor] = []
         self._pending: tuple[tuple[list, list], tuple[list, list]] | None = None
+        try:
+            for k, n in enumerate(self.lane_threads):
+                self._pools.append(ThreadPoolExecutor(1, thread_name_prefix=f"uwdepth-lane{k}",
+                                                      initializer=_own_thread_count, initargs=(n,)))
+                self._pools[-1].submit(int).result()  # start it now: its count also set the process-wide one
+        except BaseException:
+            self.close()
+            raise
+        finally:
+            torch.set_num_threads(caller)
+        if self.run(torch.get_num_threads, torch.get_num_threads) != self.lane_threads:
+            self.close()
+            raise RuntimeError("threads here do not keep intra-op counts of their own "
+                               f"({torch.__config__.parallel_info().splitlines()[0]})")
 
     def run(self, first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]:
         """(first(), second()), each on its own lane, in the caller's grad mode. When either
@@ -98,6 +111,10 @@ class NetworkLanes:
     def forward(self, first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]:
         """Like :meth:`run`, with every output tensor that requires grad detached into a leaf that
         does; the loss is built on those, and :meth:`backward` carries its gradients on."""
+        if self._pending is not None:
+            # Its leaves' gradients would never reach the networks: refuse rather than train on half.
+            raise RuntimeError("NetworkLanes.forward: the last forward was not carried back; call "
+                               "backward(loss) (not loss.backward()) after each forward, or discard()")
         first_out, second_out = self.run(first, second)
         graphs = (([], []), ([], []))
         first_out = _detached(first_out, *graphs[0])
@@ -114,7 +131,12 @@ class NetworkLanes:
         loss.backward()
         self.run(lambda: _backward_from(*graphs[0]), lambda: _backward_from(*graphs[1]))
 
+    def discard(self) -> None:
+        """Forget the last forward's graphs (a step abandoned before its backward)."""
+        self._pending = None
+
     def close(self) -> None:
+        """Stop both threads, after whatever they are running."""
         for pool in self._pools:
             pool.shutdown()
 
@@ -137,12 +159,18 @@ def networks_take_alike(model: ModelConfig) -> bool:
 @contextmanager
 def lanes_for(device: torch.device, model: ModelConfig, world: int = 1) -> Iterator[NetworkLanes | None]:
     """The lanes a training run uses: on CPU, with at least 2 intra-op threads, in a run of one
-    process (under torchrun the gradient all-reduce hangs on one backward per step), for networks
-    that take alike (:func:`networks_take_alike`). None otherwise, and the step runs both networks
-    one after the other."""
+    process (under torchrun each network's gradient all-reduce would start from its own thread, in
+    an order the ranks need not share), for networks that take alike (:func:`networks_take_alike`),
+    where threads keep counts of their own. None otherwise, and the step runs both networks one
+    after the other."""
     threads = torch.get_num_threads()
     if device.type != "cpu" or world > 1 or threads < 2 or not networks_take_alike(model):
         yield None
         return
-    with NetworkLanes(threads) as lanes:
+    try:
+        lanes = NetworkLanes(threads)
+    except RuntimeError:  # no per-thread counts: the lanes would share the cores, not split them
+        yield None
+        return
+    with lanes:
         yield lanes

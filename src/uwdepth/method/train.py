@@ -289,7 +289,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
             kept.offer(step, scores, nets.depth, nets.pose)
             return scores
 
-    def step_fn(step: int) -> dict:
+    def step_fn(step: int, lanes: NetworkLanes | None) -> dict:
         rows = batcher.indices(step, per_rank * world, run.seed)[rank * per_rank:(rank + 1) * per_rank]
         batch = {k: v.to(device, non_blocking=True)
                  for k, v in batcher.batch(step, per_rank, run.seed, rows, rank).items()}
@@ -319,7 +319,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         kept.restore(state)
 
     with lanes_for(device, run.model, world) as lanes:  # the networks side by side where that pays
-        summary = resumable_loop(step_fn, Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world),
+        summary = resumable_loop(partial(step_fn, lanes=lanes), Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world),
                                  checkpoint, snapshot, restore, log_step if log is not None and main else None,
                                  on_start if main else None, progress=progress and main, validate=validate)
     if main:

@@ -79,7 +79,7 @@ def _speedup_rows(results: dict) -> list[str]:
     if "speedup" in md2:
         lines.append(f"| full width (ResNet-18 x1.0, {md2['width']}x{md2['height']}, batch {md2['batch']}, fp32) vs "
                      f"Monodepth2's `Trainer.process_batch` + backward | {md2['uwdepth_frames_per_s']:.1f} vs "
-                     f"{md2['monodepth2_frames_per_s']:.1f} frames/s = **{md2['speedup']:.2f}x** | "
+                     f"{md2['monodepth2_frames_per_s']:.1f} frames/s = **{md2['speedup']:.3f}x** | "
                      f"{_target(md2['speedup'], 1.5)} |")
         ours_s, theirs_s = md2["batch"] / md2["uwdepth_frames_per_s"], md2["batch"] / md2["monodepth2_frames_per_s"]
         if "networks_s" in md2:
@@ -96,7 +96,8 @@ def _speedup_rows(results: dict) -> list[str]:
             lines.append(f"| lever at full width: the depth and pose networks side by side ({lanes[0]} and {lanes[1]} "
                          f"thread(s), the loss on all) vs one after the other on every thread | {ours_s:.3f} vs "
                          f"{md2['one_after_another_s']:.3f} s per step = **{md2['one_after_another_s'] / ours_s:.2f}x** "
-                         "| kept: CPU training with >= 2 threads per run |")
+                         "| kept where training uses it (method/lanes.py: CPU, >= 2 threads, one process, "
+                         "ResNet-18 + Monodepth2 at the pose width) |")
         if "pose_per_source_s" in md2:
             lines.append(f"| lever at full width: both sources' pairs in one pose-net call (batch norm per pair) vs "
                          f"one call per source | {ours_s:.3f} vs {md2['pose_per_source_s']:.3f} s per step = "
@@ -110,7 +111,8 @@ LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                   "bf16_autocast": "not kept on CPU (used on CUDA only)",
                   "pose_one_call": "kept: each pair keeps its own batch-norm statistics, the same computation",
                   "ssim_by_hand": "kept: SSIM's backward written out (losses._SsimFromMoments); faster on SSIM alone, about even in the step (README)",
-                  "lanes": "kept: CPU training with >= 2 threads per run runs the two networks side by side (uwdepth.method.lanes)",
+                  "lanes": "kept: training runs the two networks side by side on CPU with >= 2 threads, one process, "
+                           "ResNet-18 + Monodepth2 at the pose width (uwdepth.method.lanes)",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
 
 

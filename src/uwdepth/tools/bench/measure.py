@@ -120,7 +120,7 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
         project_step()
     flops = counter.get_total_flops()
     return {"device": str(device), "bf16_autocast": bf16, "height": height, "width": width, "batch": batch_size,
-            "lanes": list(lanes.threads) if lanes is not None else None, "encoder": model.encoder,
+            "lanes": list(lanes.lane_threads) if lanes is not None else None, "encoder": model.encoder,
             "decoder": model.decoder, "width_multiplier": model.width,
             "project_frames_per_s": batch_size / seconds["project"],
             "reference_frames_per_s": batch_size / seconds["reference"],
@@ -563,4 +563,4 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
             "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"],
             "onednn_weight_grads_s": seconds["onednn_weight_grads"], "pose_per_source_s": seconds["pose_per_source"],
             "networks_s": seconds["networks"], "one_after_another_s": seconds.get("one_after_another"),
-            "lanes": list(lanes.threads) if lanes is not None else None}
+            "lanes": list(lanes.lane_threads) if lanes is not None else None}
