@@ -98,6 +98,10 @@ def test_a_forward_not_carried_back_is_refused_not_half_trained(two_threads):
             lanes.forward(lambda: net(x), lambda: None)
         lanes.discard()
         lanes.forward(lambda: net(x), lambda: None)
+        lanes.discard()
+        with torch.no_grad():  # a forward without gradients leaves nothing to carry back
+            lanes.forward(lambda: net(x), lambda: None)
+            lanes.forward(lambda: net(x), lambda: None)
 
 
 def test_namedtuples_and_errors_in_a_lanes_backward(two_threads):

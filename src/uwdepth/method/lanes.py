@@ -119,7 +119,8 @@ class NetworkLanes:
         graphs = (([], []), ([], []))
         first_out = _detached(first_out, *graphs[0])
         second_out = _detached(second_out, *graphs[1])
-        self._pending = graphs
+        if graphs[0][0] or graphs[1][0]:  # nothing to carry back after a forward without gradients
+            self._pending = graphs
         return first_out, second_out
 
     def backward(self, loss: torch.Tensor) -> None:
