@@ -7,7 +7,7 @@ import torch
 
 from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig
 from uwdepth.method import lanes as lanes_module
-from uwdepth.method.lanes import NetworkLanes, lanes_for
+from uwdepth.method.lanes import NetworkLanes, backward_networks, lanes_for
 from uwdepth.method.train import training_losses
 from uwdepth.models.build import build_networks
 
@@ -144,7 +144,7 @@ def test_a_training_step_through_lanes_matches_the_step_without(two_threads):
         torch.set_num_threads(1)  # both sides at one thread per network, so only the split differs
         out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
                               torch.Generator().manual_seed(1), lanes=lanes)
-        (out["loss"].backward() if lanes is None else lanes.backward(out["loss"]))
+        backward_networks(lanes, out["loss"])
         grads = [p.grad.clone() for p in params]
         for p in params:
             p.grad = None

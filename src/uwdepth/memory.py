@@ -13,7 +13,7 @@ import ctypes
 import functools
 import os
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "GLIBC_ENVIRONMENT"]
 
 # mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
@@ -21,6 +21,9 @@ _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _HEAP_BLOCKS_UP_TO = 32 << 20
 # freed memory at the heap's top stays in the process up to this much (above it, glibc trims)
 _KEEP_UP_TO = 1 << 30
+# the same two settings as glibc's environment variables, for a process started with them (code
+# without this module: the benchmark's earlier commit)
+GLIBC_ENVIRONMENT = {"MALLOC_MMAP_THRESHOLD_": str(_HEAP_BLOCKS_UP_TO), "MALLOC_TRIM_THRESHOLD_": str(_KEEP_UP_TO)}
 # a user's own allocator settings win
 _USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "GLIBC_TUNABLES")
 

@@ -24,7 +24,7 @@ import torch
 
 from uwdepth.config import ModelConfig
 
-__all__ = ["NetworkLanes", "lanes_for", "networks_take_alike"]
+__all__ = ["NetworkLanes", "lanes_for", "networks_take_alike", "forward_networks", "backward_networks"]
 
 A = TypeVar("A")
 B = TypeVar("B")
@@ -146,6 +146,19 @@ class NetworkLanes:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def forward_networks(lanes: NetworkLanes | None, first: Callable[[], A], second: Callable[[], B]) -> tuple[A, B]:
+    """(first(), second()): side by side through ``lanes.forward``, or one after the other without lanes."""
+    return (first(), second()) if lanes is None else lanes.forward(first, second)
+
+
+def backward_networks(lanes: NetworkLanes | None, loss: torch.Tensor) -> None:
+    """A step's backward after :func:`forward_networks` with the same ``lanes``."""
+    if lanes is None:
+        loss.backward()
+    else:
+        lanes.backward(loss)
 
 
 def networks_take_alike(model: ModelConfig) -> bool:

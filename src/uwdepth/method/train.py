@@ -31,7 +31,7 @@ from uwdepth.data.layout import training_targets
 from uwdepth.device import select_device
 from uwdepth.errors import UwdepthError
 from uwdepth.method.geometry import backproject, pose_from_parameters, project
-from uwdepth.method.lanes import NetworkLanes, lanes_for
+from uwdepth.method.lanes import NetworkLanes, backward_networks, forward_networks, lanes_for
 from uwdepth.method.loop import Checkpoint, Schedule, resumable_loop
 from uwdepth.method.losses import self_supervised_loss
 from uwdepth.method.validation import KeptWeights, ValSet, validation_pass
@@ -208,7 +208,7 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
     lower-scale disparities are upsampled to full resolution first (Monodepth2).
     loss_fn: :func:`self_supervised_loss` or a compiled copy of it (the benchmark's lever).
     lanes: run the two networks side by side (CPU, no autocast); the step's backward is then
-    ``lanes.backward(loss)`` (:mod:`uwdepth.method.lanes`).
+    ``backward_networks(lanes, loss)`` (:mod:`uwdepth.method.lanes`).
     """
     inputs, targets = batch["inputs"], batch["targets"]
     B, Fn, _, H, W = inputs.shape
@@ -216,12 +216,8 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
     if lanes is not None and autocast:
         raise ValueError("network lanes run without autocast (it does not carry into their threads)")
     with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=autocast):
-        if lanes is None:
-            outputs = depth_net(inputs[:, 0])
-            poses = predict_poses(pose_net, inputs, frame_ids)
-        else:
-            outputs, poses = lanes.forward(lambda: depth_net(inputs[:, 0]),
-                                           lambda: predict_poses(pose_net, inputs, frame_ids))
+        outputs, poses = forward_networks(lanes, lambda: depth_net(inputs[:, 0]),
+                                          lambda: predict_poses(pose_net, inputs, frame_ids))
     disps = [outputs[("disp", s)].float() for s in SCALES]
     full = torch.cat([d if d.shape[-2:] == (H, W) else
                       F.interpolate(d, size=(H, W), mode="bilinear", align_corners=False) for d in disps])
@@ -298,10 +294,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
                               autocast, lanes=lanes)
         checkpoint.guard(step, _all_ranks_finite(out["loss"], world), "loss", out)
         opt.optimizer.zero_grad(set_to_none=True)
-        if lanes is None:
-            out["loss"].backward()
-        else:
-            lanes.backward(out["loss"])
+        backward_networks(lanes, out["loss"])
         grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
         checkpoint.guard(step, bool(torch.isfinite(grad_norm)), "gradients", out)
         opt.optimizer.step()
@@ -319,7 +312,8 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         kept.restore(state)
 
     with lanes_for(device, run.model, world) as lanes:  # the networks side by side where that pays
-        summary = resumable_loop(partial(step_fn, lanes=lanes), Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world),
+        schedule = Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world)
+        summary = resumable_loop(partial(step_fn, lanes=lanes), schedule,
                                  checkpoint, snapshot, restore, log_step if log is not None and main else None,
                                  on_start if main else None, progress=progress and main, validate=validate)
     if main:

@@ -20,8 +20,9 @@ import torch
 
 from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig, SyntheticConfig
 from uwdepth.data import augment
+from uwdepth.memory import GLIBC_ENVIRONMENT
 from uwdepth.method import train as training
-from uwdepth.method.lanes import NetworkLanes, lanes_for
+from uwdepth.method.lanes import NetworkLanes, backward_networks, forward_networks, lanes_for
 from uwdepth.method.train import Batcher, predict_poses, training_losses
 from uwdepth.models import conv
 from uwdepth.models.build import build_networks
@@ -86,7 +87,7 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
         gen = torch.Generator().manual_seed(1)
         loss = training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, gen, autocast=bf16,
                                lanes=lanes)["loss"]
-        loss.backward() if lanes is None else lanes.backward(loss)
+        backward_networks(lanes, loss)
         for p in params:
             p.grad = None
         sync()
@@ -339,10 +340,6 @@ def _probe_step(src: Path, threads: int, steps: int, keep: bool = False, env: di
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-# glibc's environment spelling of what uwdepth.memory.keep_freed_memory sets, for code without it
-KEEP_FREED_MEMORY_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
-
-
 def bench_allocator(threads: tuple[int, ...] = (1, 2), rounds: int = 3, steps: int = 10) -> dict:
     """The default step in fresh processes with and without keeping freed memory in the process
     (``uwdepth.memory``, which training's loop applies), alternating. Returns per thread count the
@@ -377,7 +374,7 @@ def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: in
             tar.extractall(tmp, filter="data")
         # each as its training runs (now keeps freed memory), and the earlier code given the same setting
         sides = {"before": (Path(tmp) / "src", {}), "now": (here, {}),
-                 "before_allocator": (Path(tmp) / "src", KEEP_FREED_MEMORY_ENV)}
+                 "before_allocator": (Path(tmp) / "src", GLIBC_ENVIRONMENT)}
         for n in threads:
             seen = {side: [] for side in sides}
             losses = {}
@@ -452,8 +449,7 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
             with mock.patch.object(training, "predict_poses", poses):
                 out = training_losses(networks.depth, networks.pose, batch, loss, model, frame_ids,
                                       torch.Generator().manual_seed(1), autocast=autocast, loss_fn=loss_fn, lanes=lanes)
-                loss_value = out["loss"].float()
-                loss_value.backward() if lanes is None else lanes.backward(loss_value)
+                backward_networks(lanes, out["loss"].float())
             for p in params:
                 p.grad = None
             return float(out["loss"].detach())
@@ -514,7 +510,7 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
             def ours(lanes: NetworkLanes | None = lanes) -> float:
                 out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
                                       torch.Generator().manual_seed(1), lanes=lanes)
-                out["loss"].backward() if lanes is None else lanes.backward(out["loss"])
+                backward_networks(lanes, out["loss"])
                 for p in params:
                     p.grad = None
                 return float(out["loss"].detach())
@@ -544,9 +540,9 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
                 def pose():
                     return predict_poses(nets.pose, batch["inputs"], (0, -1, 1))
 
-                outputs, poses = (depth(), pose()) if lanes is None else lanes.forward(depth, pose)
+                outputs, poses = forward_networks(lanes, depth, pose)
                 total = sum(v.mean() for v in outputs.values()) + sum(T.mean() for T in poses)
-                total.backward() if lanes is None else lanes.backward(total)
+                backward_networks(lanes, total)
                 for p in params:
                     p.grad = None
                 return float(total.detach())
