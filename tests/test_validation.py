@@ -123,6 +123,26 @@ def test_curves_are_mirrored_whole_to_the_watch_folder_while_a_run_logs(val_cach
     log.end()
 
 
+def test_ending_a_log_survives_a_seed_beside_it_removing_dvclives_step_signal(val_cache, tmp_path, monkeypatch):
+    """Seeds side by side share one repository's signal file; the one that ends second finds it gone."""
+    import dvclive.vscode
+
+    run = _run(steps=1, log_every=1)
+    log = TrainingLog(tmp_path / "live", run, val_cache)
+    log.start(0)
+    log(1, {"loss": 0.5}, build_networks(run.model).depth)
+    signal = tmp_path / ".dvc" / "tmp" / "exps" / "run" / "DVCLIVE_STEP_COMPLETED"
+
+    def removed_in_between(path):
+        raise FileNotFoundError(2, "No such file or directory", str(signal))
+
+    monkeypatch.setattr(dvclive.vscode, "_find_non_queue_root", lambda: str(tmp_path))
+    monkeypatch.setattr(dvclive.vscode.os.path, "exists", lambda path: True)
+    monkeypatch.setattr(dvclive.vscode.os, "remove", removed_in_between)
+    log.end()  # no error
+    assert (tmp_path / "live" / "metrics.json").exists()  # and everything before the signal was written
+
+
 def test_a_rows_summary_names_its_start_and_its_weights_hashes(tmp_path):
     assert describe_start(tmp_path / "none") == {"from": "random initialisation"}
     folder = tmp_path / "pretrain"

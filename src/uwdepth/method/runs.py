@@ -87,8 +87,15 @@ class TrainingLog:
             atomic_write_text(target, tsv.read_text())
 
     def end(self) -> None:
-        if self.live is not None:
+        if self.live is None:
+            return
+        try:
             self.live.end()
+        except FileNotFoundError as err:
+            # DVCLive's last act is removing the editor's step signal, one file per repository
+            # (.dvc/tmp/exps/run); a seed trained side by side may have removed it in between.
+            if Path(err.filename or "").name != "DVCLIVE_STEP_COMPLETED":
+                raise
 
 
 @torch.no_grad()
