@@ -108,10 +108,13 @@ def test_automask_picks_identity_when_warp_is_worse():
                                                            + 0.5 * with_corr["corr"]), rel=1e-6)
 
 
-@pytest.mark.parametrize("lvw, automask, mean_one", [(True, True, False), (False, False, False), (True, False, True)])
-def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw, automask, mean_one):
-    """The fast path (one photometric call, pooled target moments, depthwise box filters, one
-    grid_sample) against the benchmark's plain loop over scales and sources, fp32."""
+@pytest.mark.parametrize("lvw, automask, mean_one, channels_last", [(True, True, False, False), (False, False, False, False),
+                                                                   (True, False, True, False), (True, True, False, True)])
+def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw, automask, mean_one, channels_last):
+    """The fast path (the photometric error's own backward, un-warped sources without a graph,
+    pooled target moments, depthwise box filters, one grid_sample, and with channels_last networks
+    the matrix-product weight gradients) against the benchmark's plain loop over scales and
+    sources, fp32."""
     from uwdepth.config import CorrConfig, LvwConfig, ModelConfig
     from uwdepth.method.train import training_losses
     from uwdepth.models.build import build_networks
@@ -122,6 +125,9 @@ def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw,
     config = LossConfig(automask=automask, lvw=LvwConfig(enabled=lvw, kernel=5, mean_one=mean_one), corr=CorrConfig(enabled=True))
     torch.manual_seed(0)
     nets = build_networks(model)
+    if channels_last:  # as training runs them
+        nets.depth.to(memory_format=torch.channels_last)
+        nets.pose.to(memory_format=torch.channels_last)
     batch = _synthetic_batch(2, 32, 64)
     noise = torch.randn(2, 2, 1, 32, 64, generator=torch.Generator().manual_seed(1)) * 1e-5
     params = list(nets.depth.parameters()) + list(nets.pose.parameters())
@@ -143,11 +149,62 @@ def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw,
         assert float((a - b).norm()) <= 1e-4 * float(b.norm()) + 1e-12
 
 
-def test_ssims_hand_written_backward_is_its_derivative():
-    """gradcheck in float64 over two predictions of one target, the target taking no gradient."""
+def test_photometric_errors_hand_written_backward_is_its_derivative():
+    """gradcheck in float64 over predictions of one target, the target taking no gradient; alpha 0
+    and 1 isolate SSIM and L1, 0.15 mixes them; 16 planes of 9 moment channels take the box
+    filters' regrouped path, 2 x 2 the plain one."""
+    from uwdepth.method.losses import _PhotometricError
+
     torch.manual_seed(0)
-    x = torch.rand(2, 2, 3, 5, 6, dtype=torch.float64, requires_grad=True)
-    y = torch.rand(2, 3, 5, 6, dtype=torch.float64)
-    assert torch.autograd.gradcheck(lambda pred: ssim_loss(pred, y), (x,))
-    with pytest.raises(ValueError, match="target y takes no gradient"):
-        ssim_loss(x[0], y.clone().requires_grad_())
+    for n, b, h, w, alphas in ((2, 2, 5, 6, (0.0, 0.15, 1.0)), (4, 4, 3, 4, (0.15,))):
+        x = torch.rand(n, b, 3, h, w, dtype=torch.float64, requires_grad=True)
+        y = torch.rand(b, 3, h, w, dtype=torch.float64)
+        for alpha in alphas:
+            assert torch.autograd.gradcheck(lambda pred: _PhotometricError.apply(pred, y, alpha), (x,))
+        if n == 2:
+            assert torch.autograd.gradcheck(lambda pred: photometric_error(pred, y, 0.15), (x,))
+            assert torch.autograd.gradcheck(lambda pred: ssim_loss(pred, y), (x,))
+    for fn in (ssim_loss, lambda a, b: photometric_error(a, b, 0.15)):
+        with pytest.raises(ValueError, match="takes no gradient"):
+            fn(x[0], y.clone().requires_grad_())
+
+
+def test_photometric_error_equals_the_reference_in_value_and_gradient():
+    """The hand-written backward against autograd through Monodepth2's five separate pools."""
+    from uwdepth.tools.bench.reference import _reference_photometric
+
+    torch.manual_seed(1)
+    x = torch.rand(3, 2, 3, 8, 9, requires_grad=True)
+    y = torch.rand(2, 3, 8, 9)
+    weights = torch.rand(3, 2, 1, 8, 9)
+    fast = photometric_error(x, y, 0.15)
+    (fast_grad,) = torch.autograd.grad((fast * weights).sum(), x)
+    plain = torch.stack([_reference_photometric(x[i], y, 0.15) for i in range(3)])
+    (plain_grad,) = torch.autograd.grad((plain * weights).sum(), x)
+    assert torch.allclose(fast, plain, atol=1e-6)
+    assert float((fast_grad - plain_grad).norm()) <= 1e-5 * float(plain_grad.norm())
+
+
+@pytest.mark.parametrize("planes", [4, 16])  # x 9 channels: the plain and the regrouped depthwise path
+def test_the_box_filters_transpose_is_its_adjoint(planes):
+    """<box(P), G> = <P, box^T(G)> for every P and G: the backward's box filter is exact."""
+    from uwdepth.method.losses import _box3_valid, _box3_valid_adjoint
+
+    torch.manual_seed(0)
+    padded = torch.rand(planes, 9, 7, 8, dtype=torch.float64)
+    grad = torch.rand(planes, 9, 5, 6, dtype=torch.float64)
+    assert _box3_valid_adjoint(grad).shape == padded.shape
+    assert float((_box3_valid(padded) * grad).sum()) == pytest.approx(float((padded * _box3_valid_adjoint(grad)).sum()),
+                                                                     rel=1e-12)
+
+
+def test_the_photometric_error_is_fp32_under_autocast():
+    """Its backward runs outside autocast, so its forward must too: the value and the gradient
+    are then one function's."""
+    torch.manual_seed(0)
+    x = torch.rand(2, 1, 3, 6, 7, requires_grad=True)
+    y = torch.rand(1, 3, 6, 7)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        under = photometric_error(x, y, 0.15)
+    assert under.dtype == torch.float32
+    assert torch.equal(under, photometric_error(x, y, 0.15))

@@ -219,15 +219,15 @@ def _conv_grads(conv: torch.nn.Conv2d, x: torch.Tensor, grad_out: torch.Tensor, 
     return out.detach(), x.grad, conv.weight.grad, None if conv.bias is None else conv.bias.grad
 
 
-@pytest.mark.parametrize("stride,padding,bias,channels_last", [(1, 1, False, ""), (2, 1, True, ""),
-                                                                (1, 0, True, "both"), (2, 1, False, "both"),
-                                                                (1, 1, True, "weight")])
-def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(stride, padding, bias, channels_last):
-    from uwdepth.models.conv import Conv2d, _weight_grad, prefers_matmul_weight_grad
+@pytest.mark.parametrize("kernel,stride,padding,bias,channels_last", [
+    (3, 1, 1, False, ""), (3, 2, 1, True, ""), (3, 1, 0, True, "both"), (3, 2, 1, False, "both"),
+    (3, 1, 1, True, "weight"), (1, 2, 0, False, "both")])  # the last: ResNet's downsampling shortcut
+def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(kernel, stride, padding, bias, channels_last):
+    from uwdepth.models.conv import Conv2d, _weight_grad, prefers_matmul_weight_grad, runs_channels_last
 
     torch.manual_seed(0)
-    fast = Conv2d(128, 64, 3, stride=stride, padding=padding, bias=bias)
-    plain = torch.nn.Conv2d(128, 64, 3, stride=stride, padding=padding, bias=bias)
+    fast = Conv2d(128, 64, kernel, stride=stride, padding=padding, bias=bias)
+    plain = torch.nn.Conv2d(128, 64, kernel, stride=stride, padding=padding, bias=bias)
     plain.load_state_dict(fast.state_dict())
     x = torch.randn(2, 128, 3, 4)
     if channels_last == "both":
@@ -236,14 +236,16 @@ def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(stride, p
         fast.to(memory_format=torch.channels_last)
         plain.to(memory_format=torch.channels_last)
     out_hw = plain(x).shape[-2:]
-    assert prefers_matmul_weight_grad(x.shape, fast.weight.shape, out_hw)  # this shape takes the new route
+    assert prefers_matmul_weight_grad(x.shape, fast.weight.shape, out_hw, runs_channels_last(x, fast.weight))
     assert fast._matmul_backward(x)
     grad_out = torch.randn(2, 64, *out_hw)
     for got, want in zip(_conv_grads(fast, x, grad_out, True), _conv_grads(plain, x, grad_out, False)):
         if want is not None:
             torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5 * float(want.abs().max()))
     # built in the weight's own layout, so autograd need not convert it (a copy as slow as the product)
-    assert _weight_grad(grad_out, x, fast.weight, fast.stride, fast.padding).stride() == fast.weight.stride()
+    grad_w = _weight_grad(grad_out, x, fast.weight, fast.stride, fast.padding)
+    assert [st for st, n in zip(grad_w.stride(), grad_w.shape) if n > 1] == \
+        [st for st, n in zip(fast.weight.stride(), grad_w.shape) if n > 1]  # a size-1 dim's stride is free
     # an input that needs no gradient (a network's first layer): the weight's still matches
     fast.zero_grad(set_to_none=True)
     plain.zero_grad(set_to_none=True)
@@ -253,8 +255,8 @@ def test_small_map_conv_takes_the_matmul_gradient_and_equals_nn_conv2d(stride, p
                                atol=1e-5 * float(plain.weight.grad.abs().max()))
 
 
-def test_large_maps_inference_and_the_default_networks_keep_nn_conv2d():
-    from uwdepth.models.conv import Conv2d
+def test_large_maps_inference_and_other_convs_keep_nn_conv2d():
+    from uwdepth.models.conv import Conv2d, runs_channels_last
 
     conv = Conv2d(16, 16, 3, padding=1)
     assert not conv._matmul_backward(torch.randn(8, 16, 32, 48))  # many positions: oneDNN's gradient
@@ -265,7 +267,8 @@ def test_large_maps_inference_and_the_default_networks_keep_nn_conv2d():
     for other in (Conv2d(512, 16, 3, padding=1, groups=2), Conv2d(512, 16, 3, padding=2, dilation=2),
                   Conv2d(512, 16, 3, padding="same"), Conv2d(512, 16, 3, padding=1, padding_mode="reflect")):
         assert not other._matmul_backward(small)
-    # The default networks at the default batch and size never take it, so their training is unchanged.
+    # The default networks at the default batch and size: channels_last, as they train, their last
+    # stages' small maps take it; contiguous, with the stricter threshold, none does.
     params = load_params(REPO / "params.yaml")
     b, h, w = params.train.batch_size, params.preprocess.height, params.preprocess.width
     taken = []
@@ -277,6 +280,16 @@ def test_large_maps_inference_and_the_default_networks_keep_nn_conv2d():
     net(torch.rand(b, 3, h, w))
     pose(torch.rand(b, 6, h, w))
     assert taken and not any(taken)
+    taken.clear()
+    net.to(memory_format=torch.channels_last)
+    pose.to(memory_format=torch.channels_last)
+    net(torch.rand(b, 3, h, w).to(memory_format=torch.channels_last))
+    pose(torch.rand(b, 6, h, w).to(memory_format=torch.channels_last))
+    assert any(taken) and not all(taken)
+    # a 1x1 weight is stored alike both ways: its input decides
+    shortcut = torch.empty(128, 64, 1, 1)
+    assert runs_channels_last(torch.rand(8, 64, 4, 6).to(memory_format=torch.channels_last), shortcut)
+    assert not runs_channels_last(torch.rand(8, 64, 4, 6), shortcut)
     # At full width the last stage's 512-channel 2x3 maps do.
     taken.clear()
     wide = DepthNet("resnet18", "monodepth2", width=1.0)

@@ -18,17 +18,22 @@ __all__ = ["ssim_loss", "photometric_error", "local_variation_weight", "correlat
 SSIM_C1, SSIM_C2 = 0.01**2, 0.03**2
 
 
+def _grouped_planes(planes: int, channels: int) -> int:
+    """Channels per depthwise-convolution call for `planes` independent planes: oneDNN runs
+    groups of a multiple of 16 fastest (reports/bench.md), so regroup where they divide."""
+    return next((g for g in (144, 96, 48, 16) if planes % g == 0), channels)
+
+
 def _box_filter(x: torch.Tensor, kernel: int) -> torch.Tensor:
     """Mean over a kernel x kernel window with reflection padding; keeps [B,C,H,W].
 
     A depthwise convolution: on CPU oneDNN runs it forward and backward several times faster
-    than ``avg_pool2d`` with stride 1, and faster still with channels in groups of a multiple of
-    16, so the B*C independent planes are regrouped that way where they divide (reports/bench.md).
+    than ``avg_pool2d`` with stride 1, faster still over regrouped planes (:func:`_grouped_planes`).
     Windows above 3x3 (LVW's 25x25) are two 1-D passes, 2k instead of k^2 multiply-adds per
     pixel, the same mean up to rounding.
     """
     b, c, h, w = x.shape
-    group = next((g for g in (144, 96, 48, 16) if (b * c) % g == 0), c)
+    group = _grouped_planes(b * c, c)
     pad = kernel // 2
     padded = F.pad(x.reshape(-1, group, h, w), (pad, pad, pad, pad), mode="reflect")
     if kernel <= 3:
@@ -38,73 +43,127 @@ def _box_filter(x: torch.Tensor, kernel: int) -> torch.Tensor:
     return F.conv2d(F.conv2d(padded, column, groups=group), column.transpose(2, 3), groups=group).reshape(b, c, h, w)
 
 
-class _SsimFromMoments(torch.autograd.Function):
-    """(1 - SSIM) / 2 clamped to [0, 1] from local moments, with a hand-written backward.
+def _box3_valid(padded: torch.Tensor) -> torch.Tensor:
+    """3x3 mean over a tensor already padded by one pixel: [P,C,H+2,W+2] -> [P,C,H,W]."""
+    p, c, hp, wp = padded.shape
+    group = _grouped_planes(p * c, c)
+    weight = torch.full((group, 1, 3, 3), 1.0 / 9, dtype=padded.dtype, device=padded.device)
+    return F.conv2d(padded.reshape(-1, group, hp, wp), weight, groups=group).reshape(p, c, hp - 2, wp - 2)
 
-    Autograd would record about thirty full-size elementwise ops here, the largest share of a
-    default step at one thread (README, Speed); this is one pass each way. The gradient flows to
-    the predictions' moments only: the target's take none (see :func:`ssim_loss`).
-    mu_x, xx, xy: [N,B,C,H,W]; mu_y, yy: [B,C,H,W]. Returns [N,B,C,H,W].
+
+def _box3_valid_adjoint(grad: torch.Tensor) -> torch.Tensor:
+    """The transpose of :func:`_box3_valid`: [P,C,H,W] -> [P,C,H+2,W+2].
+
+    The box kernel is its own flip, so the transpose is the same mean over zero-padded windows:
+    a forward convolution, which oneDNN runs several times faster than a transposed one.
     """
+    p, c, h, w = grad.shape
+    group = _grouped_planes(p * c, c)
+    weight = torch.full((group, 1, 3, 3), 1.0 / 9, dtype=grad.dtype, device=grad.device)
+    return F.conv2d(grad.reshape(-1, group, h, w), weight, padding=2, groups=group).reshape(p, c, h + 2, w + 2)
 
-    @staticmethod
-    def forward(ctx, mu_x, xx, xy, mu_y, yy):
-        mu_y2 = mu_y * mu_y
-        mu_xy = mu_x * mu_y
-        mu_x2 = mu_x * mu_x
-        a1 = (2 * mu_xy).add_(SSIM_C1)  # 2 mu_x mu_y + C1
-        a2 = (xy - mu_xy).mul_(2).add_(SSIM_C2)  # 2 sigma_xy + C2
-        b1 = mu_x2 + (mu_y2 + SSIM_C1)  # mu_x^2 + mu_y^2 + C1
-        b2 = (xx - mu_x2).add_(yy - mu_y2 + SSIM_C2)  # sigma_x + sigma_y + C2
-        denominator = b1 * b2
-        ssim = a1 * a2 / denominator
-        ctx.save_for_backward(mu_x, mu_y, a1, a2, b1, b2, denominator, ssim)
-        return ((1 - ssim) / 2).clamp_(0, 1)
 
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad):
-        mu_x, mu_y, a1, a2, b1, b2, denominator, ssim = ctx.saved_tensors
-        loss = (1 - ssim) / 2
-        # d loss / d ssim = -1/2 where the clamp passes it (bounds included, as torch.clamp's)
-        g = grad * ((loss >= 0) & (loss <= 1)) * -0.5 / denominator
-        grad_xy = 2 * a1 * g
-        grad_xx = -ssim * b1 * g
-        grad_mu_x = 2 * g * (mu_y * (a2 - a1) - ssim * mu_x * (b2 - b1))
-        return grad_mu_x, grad_xx, grad_xy, None, None
+def _reflect1(x: torch.Tensor) -> torch.Tensor:
+    """Reflection padding by one pixel: [...,C,H,W] -> [...,C,H+2,W+2]."""
+    c, h, w = x.shape[-3:]
+    return F.pad(x.reshape(-1, c, h, w), (1, 1, 1, 1), mode="reflect").reshape(*x.shape[:-2], h + 2, w + 2)
+
+
+def _ssim_terms(xp: torch.Tensor, yp: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """SSIM over 3x3 windows and the factors its derivative needs, from padded images.
+
+    xp: [N,B,C,H+2,W+2] (N predictions), yp: [B,C,H+2,W+2] (their shared target), both
+    reflection-padded by one pixel. Padding the images, not the moments, pads three channels
+    instead of nine; the products commute with it. The five local means are two calls, one per
+    side, over stacked channels. Returns (mu_x, mu_y, a1, a2, b1, b2, ssim), mu_y [B,C,H,W] and
+    the rest [N,B,C,H,W], where SSIM = a1 a2 / (b1 b2).
+    """
+    n, b, c, hp, wp = xp.shape
+    mu_y, yy = _box3_valid(torch.cat([yp, yp * yp], 1)).split(c, dim=1)
+    stacked = torch.cat([xp, xp * xp, xp * yp], 2).reshape(n * b, 3 * c, hp, wp)
+    mu_x, xx, xy = _box3_valid(stacked).reshape(n, b, 3 * c, hp - 2, wp - 2).split(c, dim=2)
+    mu_y2 = mu_y * mu_y
+    mu_xy = mu_x * mu_y
+    mu_x2 = mu_x * mu_x
+    a1 = (2 * mu_xy).add_(SSIM_C1)  # 2 mu_x mu_y + C1
+    a2 = (xy - mu_xy).mul_(2).add_(SSIM_C2)  # 2 sigma_xy + C2
+    b1 = mu_x2 + (mu_y2 + SSIM_C1)  # mu_x^2 + mu_y^2 + C1
+    b2 = (xx - mu_x2).add_(yy - mu_y2 + SSIM_C2)  # sigma_x + sigma_y + C2
+    return mu_x, mu_y, a1, a2, b1, b2, a1 * a2 / (b1 * b2)
 
 
 def ssim_loss(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """(1 - SSIM) / 2 over 3x3 windows, clamped to [0, 1], per pixel and channel.
 
     x: [B,C,H,W] or [N,B,C,H,W] in [0,1] (N predictions of the same targets); y: [B,C,H,W]
-    in [0,1], shared by all N, taking no gradient (a target frame). Returns x's shape. The
-    target's two local moments are pooled once, not once per prediction, and each side's moments
-    in one call over stacked channels.
+    in [0,1], shared by all N, taking no gradient (a target frame). Returns x's shape.
+    Autograd derives its backward; training's :func:`photometric_error` has its own.
     """
     if y.requires_grad:
         raise ValueError("ssim_loss: the target y takes no gradient; detach it")
-    c, (h, w) = x.shape[-3], x.shape[-2:]
-    preds = x.reshape(-1, *y.shape)  # [N,B,C,H,W]
-    n = preds.shape[0]
-    mu_y, yy = _box_filter(torch.cat([y, y * y], 1), 3).split(c, dim=1)
-    stacked = torch.cat([preds, preds * preds, preds * y], 2).reshape(n * y.shape[0], 3 * c, h, w)
-    mu_x, xx, xy = _box_filter(stacked, 3).reshape(n, -1, 3 * c, h, w).split(c, dim=2)
-    return _SsimFromMoments.apply(mu_x, xx, xy, mu_y, yy).reshape(x.shape)
+    ssim = _ssim_terms(_reflect1(x.reshape(-1, *y.shape)), _reflect1(y))[-1]
+    return ((1 - ssim) / 2).clamp(0, 1).reshape(x.shape)
+
+
+class _PhotometricError(torch.autograd.Function):
+    """alpha * L1 + (1 - alpha) * SSIM loss, channel means, with a hand-written backward.
+
+    Autograd would record about forty full-size ops across the moments, SSIM and L1; this
+    backward is about twenty, most in place, and one transposed box filter over all nine moment
+    channels (README, Speed). x: [N,B,C,H,W] predictions; y: [B,C,H,W] their target, taking no
+    gradient. Returns [N,B,1,H,W].
+    """
+
+    @staticmethod
+    def forward(ctx, x, y, alpha):
+        xp, yp = _reflect1(x), _reflect1(y)
+        mu_x, mu_y, a1, a2, b1, b2, ssim = _ssim_terms(xp, yp)
+        diff = x - y
+        error = alpha * diff.abs().mean(2, keepdim=True)
+        error += (1 - alpha) * ((1 - ssim) / 2).clamp_(0, 1).mean(2, keepdim=True)
+        ctx.save_for_backward(xp, yp, diff, mu_x, mu_y, a1, a2, b1, b2, ssim)
+        ctx.alpha = alpha
+        return error
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        xp, yp, diff, mu_x, mu_y, a1, a2, b1, b2, ssim = ctx.saved_tensors
+        alpha, (n, b, c, h, w) = ctx.alpha, diff.shape
+        # d error / d ssim = -(1 - alpha) / (2c) where the clamp passes (1 - ssim) / 2, i.e. ssim in
+        # [-1, 1]; every moment's gradient below carries the factor 2 / (b1 b2), folded in here.
+        scaled = ((ssim >= -1) & (ssim <= 1)) * (grad * (-(1 - alpha) / c)) / (b1 * b2)
+        moments = torch.empty((n, b, 3 * c, h, w), dtype=grad.dtype, device=grad.device)
+        grad_mu_x, grad_xx, grad_xy = moments.split(c, dim=2)
+        mu_term = (a2 - a1).mul_(mu_y).sub_((b2 - b1).mul_(mu_x).mul_(ssim))  # mu_y (a2 - a1) - ssim mu_x (b2 - b1)
+        torch.mul(mu_term, scaled, out=grad_mu_x)
+        torch.mul(ssim, b1, out=grad_xx).mul_(scaled).mul_(-0.5)
+        torch.mul(a1, scaled, out=grad_xy)
+        padded = _box3_valid_adjoint(moments.reshape(n * b, 3 * c, h, w)).reshape(n, b, 3 * c, h + 2, w + 2)
+        pad_mu_x, pad_xx, pad_xy = padded.split(c, dim=2)
+        grad_xp = torch.addcmul(pad_mu_x, xp, pad_xx, value=2).addcmul_(yp, pad_xy)  # x^2 and x y's chain rule
+        grad_x = torch.ops.aten.reflection_pad2d_backward(grad_xp.reshape(n * b, c, h + 2, w + 2),
+                                                           diff.reshape(n * b, c, h, w), [1, 1, 1, 1])
+        grad_x = grad_x.reshape(n, b, c, h, w).addcmul_(diff.sign(), grad, value=alpha / c)
+        return grad_x, None, None
 
 
 def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float) -> torch.Tensor:
     """Per-pixel reprojection error alpha * L1 + (1 - alpha) * SSIM loss.
 
-    pred: [B,3,H,W] or [N,B,3,H,W] in [0,1]; target: [B,3,H,W] in [0,1], shared by all N.
-    Returns [B,1,H,W] or [N,B,1,H,W]. Monodepth2 uses alpha = 0.15; the paper argues for 0.1
-    underwater, where L1 is swamped by lighting changes.
+    pred: [B,3,H,W] or [N,B,3,H,W] in [0,1]; target: [B,3,H,W] in [0,1], shared by all N and
+    taking no gradient. Returns [B,1,H,W] or [N,B,1,H,W]. Monodepth2 uses alpha = 0.15; the
+    paper argues for 0.1 underwater, where L1 is swamped by lighting changes.
     """
-    channel = pred.dim() - 3
-    l1 = (pred - target).abs().mean(channel, keepdim=True)
+    if target.requires_grad:
+        raise ValueError("photometric_error: the target takes no gradient; detach it")
+    if torch.is_autocast_enabled(pred.device.type):  # its backward runs outside autocast: fp32 both ways
+        with torch.autocast(pred.device.type, enabled=False):
+            return photometric_error(pred.float(), target.float(), alpha)
     if alpha == 1.0:
-        return l1
-    return alpha * l1 + (1 - alpha) * ssim_loss(pred, target).mean(channel, keepdim=True)
+        return (pred - target).abs().mean(pred.dim() - 3, keepdim=True)
+    error = _PhotometricError.apply(pred.reshape(-1, *target.shape), target, alpha)
+    return error.reshape(*pred.shape[:-3], 1, *pred.shape[-2:])
 
 
 def local_variation_weight(img: torch.Tensor, kernel: int = 25, normalize: str = "image",
@@ -188,10 +247,9 @@ def self_supervised_loss(warped: torch.Tensor, sources: torch.Tensor, target: to
     """
     S, n_src, B = warped.shape[:3]
     h, w = target.shape[-2:]
-    # One photometric call for every warped source and, for automasking, every un-warped one.
-    preds = torch.cat([sources.unsqueeze(0), warped]) if config.automask else warped
-    errors = photometric_error(preds.reshape(-1, B, 3, h, w), target, config.alpha).reshape(-1, n_src, B, h, w)
-    reprojection = errors[-S:]
+    # One photometric call for every warped source; the un-warped ones (automasking's identity
+    # reprojection) depend on no parameter, so they take no backward.
+    reprojection = photometric_error(warped.reshape(-1, B, 3, h, w), target, config.alpha).reshape(S, n_src, B, h, w)
     lvw_cfg = config.lvw
     lvw = (local_variation_weight(target, lvw_cfg.kernel, lvw_cfg.normalize, lvw_cfg.mean_one)[:, 0]
            if lvw_cfg.enabled else None)
@@ -199,7 +257,8 @@ def self_supervised_loss(warped: torch.Tensor, sources: torch.Tensor, target: to
         reprojection = reprojection * lvw
     candidates = [reprojection]
     if config.automask:
-        identity = errors[:1]
+        with torch.no_grad():
+            identity = photometric_error(sources, target, config.alpha).reshape(1, n_src, B, h, w)
         if noise is not None:
             identity = identity + noise.reshape(1, n_src, B, h, w)
         if lvw is not None and lvw_cfg.weight_identity:

@@ -90,7 +90,7 @@ def measure_all(tiny: bool, paper_size: bool, previous: dict, against: str = BEF
     results["train_default"]["peak_rss_mb"] = measure.peak_rss_per_side("default", *size, 8)
     results["levers"] = measure.bench_levers(*size, 8, rounds, compile_loss=not tiny)
     # Monodepth2's decoder needs at least 64x96 (its deepest features are reflection-padded), tiny or not.
-    results["monodepth2"] = measure.bench_monodepth2(64, 96, 8, max(2, rounds // 2))
+    results["monodepth2"] = measure.bench_monodepth2(64, 96, 8, rounds)
     if not tiny:
         try:
             results["against_commit"] = measure.bench_against_commit(against)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from uwdepth.models.conv import MATMUL_RATIO
+from uwdepth.models.conv import MATMUL_RATIO_CHANNELS_LAST
 from uwdepth.tools.bench.measure import FLSEA_TRAIN_FRAMES, GPU_SUSTAINED_TFLOP_S, PAPER_EPOCHS, projection
 
 
@@ -68,8 +68,11 @@ def _speedup_rows(results: dict) -> list[str]:
             b = before[key]
             same = (f"; with befb018 given the same allocator setting {b['speedup_same_allocator']:.2f}x"
                     if "speedup_same_allocator" in b else "")
+            layout = ("" if "channels_last_now" not in b else
+                      f", {'channels_last' if b['channels_last_now'] else 'NCHW'} networks against "
+                      f"{'channels_last' if b['channels_last_before'] else 'NCHW'}")
             lines.append(f"| default step vs commit {before['commit']} ({key.removeprefix('threads')} thread(s), fresh processes, "
-                         f"alternating, each as its training runs: ours keeps freed memory) | "
+                         f"alternating, each as its training runs: ours keeps freed memory{layout}) | "
                          f"{b['now_frames_per_s']:.1f} vs {b['before_frames_per_s']:.1f} frames/s = "
                          f"**{b['speedup']:.2f}x**{same}; losses {b['loss_now']:.6f} vs {b['loss_before']:.6f} | "
                          f"{_target(b['speedup'], 1.5)} |")
@@ -79,8 +82,10 @@ def _speedup_rows(results: dict) -> list[str]:
     if "speedup" in md2:
         lines.append(f"| full width (ResNet-18 x1.0, {md2['width']}x{md2['height']}, batch {md2['batch']}, fp32) vs "
                      f"Monodepth2's `Trainer.process_batch` + backward | {md2['uwdepth_frames_per_s']:.1f} vs "
-                     f"{md2['monodepth2_frames_per_s']:.1f} frames/s = **{md2['speedup']:.3f}x** | "
-                     f"{_target(md2['speedup'], 1.5)} |")
+                     f"{md2['monodepth2_frames_per_s']:.1f} frames/s = **{md2['speedup']:.3f}x** (medians"
+                     + (f" of {len(md2['round_speedups'])} alternating rounds; round by round "
+                        f"{min(md2['round_speedups']):.2f}-{max(md2['round_speedups']):.2f}x"
+                        if md2.get("round_speedups") else "") + f") | {_target(md2['speedup'], 1.5)} |")
         ours_s, theirs_s = md2["batch"] / md2["uwdepth_frames_per_s"], md2["batch"] / md2["monodepth2_frames_per_s"]
         if "networks_s" in md2:
             lines.append(f"| full width: the networks alone (forward and backward, a trivial loss) vs Monodepth2's whole "
@@ -88,9 +93,9 @@ def _speedup_rows(results: dict) -> list[str]:
                          f"{theirs_s / md2['networks_s']:.2f}x: the most any loss and warping could reach | - |")
         if "onednn_weight_grads_s" in md2:
             lines.append(f"| lever at full width: small maps' weight gradients as one matrix product (C_in*kh*kw >= "
-                         f"{MATMUL_RATIO} x B*H_out*W_out) vs oneDNN's | {ours_s:.3f} vs {md2['onednn_weight_grads_s']:.3f}"
-                         f" s per step = **{md2['onednn_weight_grads_s'] / ours_s:.2f}x** | kept (the default "
-                         f"width never has such maps) |")
+                         f"{MATMUL_RATIO_CHANNELS_LAST} x B*H_out*W_out, channels_last) vs oneDNN's | {ours_s:.3f} vs {md2['onednn_weight_grads_s']:.3f}"
+                         f" s per step = **{md2['onednn_weight_grads_s'] / ours_s:.2f}x** | kept (see the default width's "
+                         f"lever `matmul_weight_grads`) |")
         if md2.get("one_after_another_s"):
             lanes = md2["lanes"]
             lines.append(f"| lever at full width: the depth and pose networks side by side ({lanes[0]} and {lanes[1]} "
@@ -102,6 +107,10 @@ def _speedup_rows(results: dict) -> list[str]:
             lines.append(f"| lever at full width: both sources' pairs in one pose-net call (batch norm per pair) vs "
                          f"one call per source | {ours_s:.3f} vs {md2['pose_per_source_s']:.3f} s per step = "
                          f"**{md2['pose_per_source_s'] / ours_s:.2f}x** | kept |")
+        if "autograd_photometric_s" in md2:
+            lines.append(f"| lever at full width: the photometric error's backward by hand vs derived by autograd | "
+                         f"{ours_s:.3f} vs {md2['autograd_photometric_s']:.3f} s per step = "
+                         f"**{md2['autograd_photometric_s'] / ours_s:.2f}x** | kept |")
     elif md2:
         lines.append(f"| full width vs Monodepth2's trainer | {md2['note']} | - |")
     return lines
@@ -110,7 +119,11 @@ def _speedup_rows(results: dict) -> list[str]:
 LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                   "bf16_autocast": "not kept on CPU (used on CUDA only)",
                   "pose_one_call": "kept: each pair keeps its own batch-norm statistics, the same computation",
-                  "ssim_by_hand": "kept: SSIM's backward written out (losses._SsimFromMoments); faster on SSIM alone, about even in the step (README)",
+                  "matmul_weight_grads": f"kept: weight gradients as one matrix product where C_in*kh*kw >= "
+                                         f"{MATMUL_RATIO_CHANNELS_LAST} x B*H_out*W_out (models/conv.py); measured "
+                                         "on channels_last networks against channels_last alone, since training "
+                                         "runs them so (contiguous tensors keep 32 x)",
+                  "photometric_by_hand": "kept: the photometric error's backward written out (losses._PhotometricError)",
                   "lanes": "kept: training runs the two networks side by side on CPU with >= 2 threads, one process, "
                            "ResNet-18 + Monodepth2 at the pose width (uwdepth.method.lanes)",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}
@@ -122,13 +135,14 @@ def _lever_rows(levers: dict | None, processes: dict | None, allocator: dict | N
         return []
     lines = ["", "Levers of the default step (resnet18 x0.25, 96x64, batch 8, the full method's loss), each "
              "against the step without any of them (NCHW, one pose-net call per source, the eager loss, autograd's "
-             "SSIM backward), "
+             "photometric backward, oneDNN's weight gradients), "
              "alternating in one process (the allocator: in fresh processes, the same step with and without it):", "",
              "| lever | seconds per step | speedup | loss change | kept |", "|---|---|---|---|---|"]
     for name, verdict in LEVER_VERDICTS.items():
         if name in levers:
             lever = levers[name]
-            lines.append(f"| {name} | {lever['seconds']:.3f} vs {levers['step']['seconds']:.3f} | "
+            against = lever.get("against_seconds", levers["step"]["seconds"])
+            lines.append(f"| {name} | {lever['seconds']:.3f} vs {against:.3f} | "
                          f"{lever['speedup']:.2f}x | {lever['loss_diff']:.1e} | {verdict} |")
     if levers.get("compile_first_call_s") is not None:
         lines.append(f"| (compiling the loss) | first call {levers['compile_first_call_s']:.0f} s, with the on-disk "

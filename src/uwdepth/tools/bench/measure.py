@@ -3,6 +3,7 @@ this one process, alternating, so that machine drift cancels."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -42,8 +43,8 @@ def _synthetic_batch(batch_size, height, width, seed=0):
             "K": K, "inv_K": torch.linalg.inv(K)}
 
 
-def _alternate(fns: dict, rounds: int, warmup: int = 2) -> dict[str, float]:
-    """Median seconds per call of each function, calls interleaved round by round."""
+def _alternate_times(fns: dict, rounds: int, warmup: int = 2) -> dict[str, list[float]]:
+    """Seconds of every call of each function, calls interleaved round by round."""
     for fn in fns.values():
         for _ in range(warmup):
             fn()
@@ -53,7 +54,12 @@ def _alternate(fns: dict, rounds: int, warmup: int = 2) -> dict[str, float]:
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
-    return {k: float(np.median(v)) for k, v in times.items()}
+    return times
+
+
+def _alternate(fns: dict, rounds: int, warmup: int = 2) -> dict[str, float]:
+    """Median seconds per call of each function, calls interleaved round by round."""
+    return {k: float(np.median(v)) for k, v in _alternate_times(fns, rounds, warmup).items()}
 
 
 @torch.no_grad()
@@ -73,8 +79,8 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
     bf16 = device.type == "cuda"  # the pipeline's autocast on GPU
     torch.manual_seed(0)
     nets = build_networks(model)
-    nets.depth.to(device)
-    nets.pose.to(device)
+    nets.depth.to(device, memory_format=torch.channels_last)  # as training runs them, on both sides
+    nets.pose.to(device, memory_format=torch.channels_last)
     batch = {k: v.to(device) for k, v in _synthetic_batch(batch_size, height, width).items()}
     noise = (torch.randn(2, batch_size, 1, height, width, generator=torch.Generator().manual_seed(1)) * 1e-5).to(device)
     params = list(nets.depth.parameters()) + list(nets.pose.parameters())
@@ -377,18 +383,19 @@ def bench_against_commit(ref: str, threads: tuple[int, ...] = (1, 2), rounds: in
                  "before_allocator": (Path(tmp) / "src", GLIBC_ENVIRONMENT)}
         for n in threads:
             seen = {side: [] for side in sides}
-            losses = {}
+            losses, layouts = {}, {}
             for _ in range(rounds):
                 for side, (src, env) in sides.items():
                     probe = _probe_step(src, n, steps, keep=side == "now", env=env)
                     seen[side].append(probe["seconds_per_step"])
-                    losses[side] = probe["loss"]
+                    losses[side], layouts[side] = probe["loss"], probe["channels_last"]
             before, now = float(np.median(seen["before"])), float(np.median(seen["now"]))
             same = float(np.median(seen["before_allocator"]))
             out[f"threads{n}"] = {"before_s": before, "now_s": now, "speedup": before / now,
                                   "before_frames_per_s": 8 / before, "now_frames_per_s": 8 / now,
                                   "before_allocator_s": same, "speedup_same_allocator": same / now,
-                                  "loss_before": losses["before"], "loss_now": losses["now"]}
+                                  "loss_before": losses["before"], "loss_now": losses["now"],
+                                  "channels_last_before": layouts["before"], "channels_last_now": layouts["now"]}
     return out
 
 
@@ -405,29 +412,41 @@ def _pose_per_source(pose_net, inputs: torch.Tensor, frame_ids) -> list[torch.Te
     return poses
 
 
-class _Unsaved:
-    """A stand-in for autograd's context: the SSIM forward run as plain recorded ops."""
+def _photometric_by_autograd(x: torch.Tensor, y: torch.Tensor, alpha: float) -> torch.Tensor:
+    """losses._PhotometricError's forward as plain ops, for autograd to derive the backward
+    (the lever "photometric_by_hand" off). x: [N,B,C,H,W]; y: [B,C,H,W]. Returns [N,B,1,H,W]."""
+    from uwdepth.method.losses import ssim_loss
 
-    def save_for_backward(self, *tensors):
-        pass
+    return alpha * (x - y).abs().mean(2, keepdim=True) + (1 - alpha) * ssim_loss(x, y).mean(2, keepdim=True)
 
 
-def _with_autograd_ssim(step):
-    """The step with SSIM's hand-written backward off: the same forward arithmetic, recorded by
-    autograd, which then derives the backward itself (the lever "ssim_by_hand")."""
+def _with_autograd_photometric(step):
+    """The step with the photometric error's hand-written backward off: the same forward
+    arithmetic, recorded by autograd."""
     from uwdepth.method import losses
 
     def run():
-        with mock.patch.object(losses._SsimFromMoments, "apply",
-                               lambda *moments: losses._SsimFromMoments.forward(_Unsaved(), *moments)):
+        with mock.patch.object(losses._PhotometricError, "apply", _photometric_by_autograd):
             return step()
     return run
+
+
+def _weight_grads_by_matmul(enabled: bool):
+    """Leave models.conv's matrix-product weight gradients as they are, or turn them off."""
+    if enabled:
+        return contextlib.nullcontext()
+    return mock.patch.multiple(conv, MATMUL_RATIO_CHANNELS_LAST=float("inf"), MATMUL_RATIO_CONTIGUOUS=float("inf"))
+
+
+# Levers measured on top of another lever rather than on the bare step: the matrix-product weight
+# gradients pay on channels_last tensors only, which training always uses.
+LEVER_AGAINST = {"matmul_weight_grads": "channels_last"}
 
 
 def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_loss: bool = True) -> dict:
     """Each lever of the default step (resnet18 x0.25, the full method's loss) against the step as
     training runs it without any of them (NCHW, one pose-net call per source, the eager loss, autograd's
-    SSIM backward), all alternating in this process. Returns seconds per step and speedup per lever."""
+    photometric backward, oneDNN's weight gradients; LEVER_AGAINST names the exceptions), all alternating in this process. Returns seconds per step and speedup per lever."""
     import copy
 
     from uwdepth.method.losses import self_supervised_loss
@@ -442,22 +461,23 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
     channels_last.pose.to(memory_format=torch.channels_last)
     compiled = torch.compile(self_supervised_loss, dynamic=False) if compile_loss else None
 
-    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source, ssim_by_hand=False,
-             lanes=None):
+    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source, photometric_by_hand=False,
+             lanes=None, matmul_weight_grads=False):
         def run():
             params = list(networks.depth.parameters()) + list(networks.pose.parameters())
-            with mock.patch.object(training, "predict_poses", poses):
+            with mock.patch.object(training, "predict_poses", poses), _weight_grads_by_matmul(matmul_weight_grads):
                 out = training_losses(networks.depth, networks.pose, batch, loss, model, frame_ids,
                                       torch.Generator().manual_seed(1), autocast=autocast, loss_fn=loss_fn, lanes=lanes)
                 backward_networks(lanes, out["loss"].float())
             for p in params:
                 p.grad = None
             return float(out["loss"].detach())
-        return run if ssim_by_hand else _with_autograd_ssim(run)
+        return run if photometric_by_hand else _with_autograd_photometric(run)
 
     with lanes_for(torch.device("cpu"), model) as lanes:
         fns = {"step": step(), "channels_last": step(channels_last), "bf16_autocast": step(autocast=True),
-               "pose_one_call": step(poses=training.predict_poses), "ssim_by_hand": step(ssim_by_hand=True)}
+               "pose_one_call": step(poses=training.predict_poses), "photometric_by_hand": step(photometric_by_hand=True),
+               "matmul_weight_grads": step(channels_last, matmul_weight_grads=True)}
         if lanes is not None:
             fns["lanes"] = step(lanes=lanes)
         compile_s = None
@@ -468,8 +488,11 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
             compile_s = time.perf_counter() - start
         losses = {k: fn() for k, fn in fns.items()}
         seconds = _alternate(fns, rounds)
-    out = {name: {"seconds": s, "speedup": seconds["step"] / s, "loss_diff": abs(losses[name] - losses["step"])}
-           for name, s in seconds.items()}
+    out = {}
+    for name, s in seconds.items():
+        against = LEVER_AGAINST.get(name, "step")
+        out[name] = {"seconds": s, "against": against, "against_seconds": seconds[against],
+                     "speedup": seconds[against] / s, "loss_diff": abs(losses[name] - losses[against])}
     out["compile_first_call_s"] = compile_s
     out["inductor_cache"] = "TORCHINDUCTOR_CACHE_DIR" if "TORCHINDUCTOR_CACHE_DIR" in os.environ else "inductor's default"
     return out
@@ -521,11 +544,12 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
 
             def ours_onednn_weight_grads() -> float:
                 """The lever off: every weight gradient from oneDNN, small maps included."""
-                ratio, conv.MATMUL_RATIO = conv.MATMUL_RATIO, float("inf")
-                try:
+                with _weight_grads_by_matmul(False):
                     return ours()
-                finally:
-                    conv.MATMUL_RATIO = ratio
+
+            def ours_autograd_photometric() -> float:
+                """The lever off: autograd derives the photometric error's backward."""
+                return _with_autograd_photometric(ours)()
 
             def ours_pose_per_source() -> float:
                 """The lever off: one pose-net call per source."""
@@ -548,15 +572,19 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
                 return float(total.detach())
 
             sides = {"monodepth2": original, "uwdepth": ours, "onednn_weight_grads": ours_onednn_weight_grads,
-                     "pose_per_source": ours_pose_per_source, "networks": networks_alone}
+                     "pose_per_source": ours_pose_per_source, "autograd_photometric": ours_autograd_photometric,
+                     "networks": networks_alone}
             if lanes is not None:
                 sides["one_after_another"] = ours_one_after_another
-            seconds = _alternate(sides, rounds)
+            times = _alternate_times(sides, rounds)
+            seconds = {k: float(np.median(v)) for k, v in times.items()}
     except ImportError as err:
         return {"note": f"the monodepth2 package is not installed ({err})"}
     return {"height": height, "width": width, "batch": batch_size,
             "monodepth2_frames_per_s": batch_size / seconds["monodepth2"],
             "uwdepth_frames_per_s": batch_size / seconds["uwdepth"], "speedup": seconds["monodepth2"] / seconds["uwdepth"],
+            "round_speedups": [a / b for a, b in zip(times["monodepth2"], times["uwdepth"])],
             "onednn_weight_grads_s": seconds["onednn_weight_grads"], "pose_per_source_s": seconds["pose_per_source"],
+            "autograd_photometric_s": seconds["autograd_photometric"],
             "networks_s": seconds["networks"], "one_after_another_s": seconds.get("one_after_another"),
             "lanes": list(lanes.lane_threads) if lanes is not None else None}

@@ -9,7 +9,8 @@ since the one-schema refactor has: ``training_losses``, ``build_networks`` and t
 With ``keep`` the process first keeps the memory its tensors free (``uwdepth.memory``), as
 training's loop does since that module exists; earlier commits' training did not. Where the tree
 has network lanes (``uwdepth.method.lanes``) and THREADS >= 2, the step runs the two networks side
-by side, as that tree's training does.
+by side, and where its training converts the networks to channels_last (its train module says
+``memory_format=torch.channels_last``), so does the probe: each as that tree's training runs.
 """
 
 import sys
@@ -17,6 +18,7 @@ import sys
 sys.path.pop(0)  # this folder's modules must not shadow installed ones, nor the tree under test
 
 import contextlib  # noqa: E402
+import inspect  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 
@@ -29,6 +31,7 @@ def main(threads: int, steps: int, keep: bool = False) -> dict:
 
         keep_freed_memory()
     from uwdepth.config import CorrConfig, LossConfig, LvwConfig, ModelConfig
+    from uwdepth.method import train as training
     from uwdepth.method.train import training_losses
     from uwdepth.models.build import build_networks
 
@@ -37,6 +40,10 @@ def main(threads: int, steps: int, keep: bool = False) -> dict:
     model = ModelConfig()
     torch.manual_seed(0)
     nets = build_networks(model)
+    channels_last = "memory_format=torch.channels_last" in inspect.getsource(training)
+    if channels_last:
+        nets.depth.to(memory_format=torch.channels_last)
+        nets.pose.to(memory_format=torch.channels_last)
     g = torch.Generator().manual_seed(0)
     B, H, W = 8, 64, 96
     frames = torch.rand(B, 3, 3, H, W, generator=g)
@@ -64,7 +71,8 @@ def main(threads: int, steps: int, keep: bool = False) -> dict:
                 times.append(time.perf_counter() - start)
             value = float(out["loss"].detach())
     times.sort()
-    return {"seconds_per_step": times[len(times) // 2], "loss": value, "lanes": lanes is not None}
+    return {"seconds_per_step": times[len(times) // 2], "loss": value, "lanes": lanes is not None,
+            "channels_last": channels_last}
 
 
 if __name__ == "__main__":
