@@ -118,7 +118,7 @@ def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw,
     from uwdepth.config import CorrConfig, LvwConfig, ModelConfig
     from uwdepth.method.train import training_losses
     from uwdepth.models.build import build_networks
-    from uwdepth.tools.bench.measure import _synthetic_batch
+    from uwdepth.tools.bench.measure import _synthetic_batch, _weight_grads_by_matmul
     from uwdepth.tools.bench.reference import reference_losses
 
     model = ModelConfig()
@@ -139,8 +139,9 @@ def test_the_training_step_equals_the_plain_reference_in_loss_and_gradients(lvw,
 
     fast, fast_grads = loss_and_grads(lambda: training_losses(nets.depth, nets.pose, batch, config, model, (0, -1, 1),
                                                               torch.Generator().manual_seed(1))["loss"])
-    plain, plain_grads = loss_and_grads(lambda: reference_losses(nets.depth, nets.pose, batch, config, model,
-                                                                 (0, -1, 1), noise))
+    with _weight_grads_by_matmul(False):  # the reference's weight gradients all oneDNN's
+        plain, plain_grads = loss_and_grads(lambda: reference_losses(nets.depth, nets.pose, batch, config, model,
+                                                                     (0, -1, 1), noise))
     assert fast == pytest.approx(plain, rel=1e-5)
     pairs = [(a, b) for a, b in zip(fast_grads, plain_grads) if b is not None]
     fast_all, plain_all = torch.cat([a.flatten() for a, _ in pairs]), torch.cat([b.flatten() for _, b in pairs])
@@ -204,7 +205,14 @@ def test_the_photometric_error_is_fp32_under_autocast():
     torch.manual_seed(0)
     x = torch.rand(2, 1, 3, 6, 7, requires_grad=True)
     y = torch.rand(1, 3, 6, 7)
+    weights = torch.rand(2, 1, 1, 6, 7)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         under = photometric_error(x, y, 0.15)
-    assert under.dtype == torch.float32
-    assert torch.equal(under, photometric_error(x, y, 0.15))
+        (grad_under,) = torch.autograd.grad((under * weights).sum(), x)  # a backward inside autocast too
+    plain = photometric_error(x, y, 0.15)
+    (grad_plain,) = torch.autograd.grad((plain * weights).sum(), x)
+    assert under.dtype == torch.float32 and torch.equal(under, plain)
+    assert torch.equal(grad_under, grad_plain)
+    double = torch.rand(1, 1, 3, 4, 5, dtype=torch.float64)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # float64 stays float64
+        assert photometric_error(double, double[0], 0.15).dtype == torch.float64

@@ -2,6 +2,8 @@
 
 import json
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,12 +135,19 @@ def test_ending_a_log_survives_a_seed_beside_it_removing_dvclives_step_signal(va
     log(1, {"loss": 0.5}, build_networks(run.model).depth)
     signal = tmp_path / ".dvc" / "tmp" / "exps" / "run" / "DVCLIVE_STEP_COMPLETED"
 
-    def removed_in_between(path):
-        raise FileNotFoundError(2, "No such file or directory", str(signal))
+    real_exists, real_remove = os.path.exists, os.remove
+
+    def exists(path):  # the other seed's file is still there when this one looks...
+        return True if Path(path) == signal else real_exists(path)
+
+    def remove(path):  # ...and gone when it removes it
+        if Path(path) == signal:
+            raise FileNotFoundError(2, "No such file or directory", str(signal))
+        return real_remove(path)
 
     monkeypatch.setattr(dvclive.vscode, "_find_non_queue_root", lambda: str(tmp_path))
-    monkeypatch.setattr(dvclive.vscode.os.path, "exists", lambda path: True)
-    monkeypatch.setattr(dvclive.vscode.os, "remove", removed_in_between)
+    monkeypatch.setattr(dvclive.vscode.os.path, "exists", exists)
+    monkeypatch.setattr(dvclive.vscode.os, "remove", remove)
     log.end()  # no error
     assert (tmp_path / "live" / "metrics.json").exists()  # and everything before the signal was written
 

@@ -128,6 +128,11 @@ class _PhotometricError(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, grad):
+        with torch.autocast(grad.device.type, enabled=False):  # in the forward's precision, whoever calls it
+            return _PhotometricError._backward(ctx, grad)
+
+    @staticmethod
+    def _backward(ctx, grad):
         xp, yp, diff, mu_x, mu_y, a1, a2, b1, b2, ssim = ctx.saved_tensors
         alpha, (n, b, c, h, w) = ctx.alpha, diff.shape
         # d error / d ssim = -(1 - alpha) / (2c) where the clamp passes (1 - ssim) / 2, i.e. ssim in
@@ -157,9 +162,12 @@ def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float) ->
     """
     if target.requires_grad:
         raise ValueError("photometric_error: the target takes no gradient; detach it")
-    if torch.is_autocast_enabled(pred.device.type):  # its backward runs outside autocast: fp32 both ways
+    if torch.is_autocast_enabled(pred.device.type):  # its backward runs without autocast: fp32 both ways
+        def upcast(t):
+            return t.float() if t.dtype in (torch.float16, torch.bfloat16) else t
+
         with torch.autocast(pred.device.type, enabled=False):
-            return photometric_error(pred.float(), target.float(), alpha)
+            return photometric_error(upcast(pred), upcast(target), alpha)
     if alpha == 1.0:
         return (pred - target).abs().mean(pred.dim() - 3, keepdim=True)
     error = _PhotometricError.apply(pred.reshape(-1, *target.shape), target, alpha)
