@@ -7,7 +7,7 @@ export PYTHONUNBUFFERED := 1
 # Stage commands call `python`: make it the project environment.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup repro test test-all bench clean params
+.PHONY: setup repro test test-all bench clean params pilot parity
 
 # torch first, pinned: an unpinned torch pulls a multi-GB CUDA build. TORCH_INDEX picks the wheel
 # index: empty uses pip's own configuration (here, the CPU build); elsewhere name PyTorch's CPU or
@@ -43,6 +43,20 @@ test: $(VENV)/.installed-test
 
 test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m "slow or not slow"
+
+# The learning-curve pilot that fixes the rows' steps (README: the protocol): the starts, then the
+# baseline alone at a constant rate; writes reports/pilot/, which the report draws.
+pilot: setup
+	$(BIN)/python -m uwdepth.config params.yaml
+	$(BIN)/dvc repro pretrain
+	$(BIN)/python stages/pilot.py
+
+# Quality parity with Monodepth2's own training step (reports/parity.md): the baseline recipe at full
+# width, both codes from the same weights on the same batches; PARITY_STEPS per seed (README: quality parity).
+PARITY_STEPS ?= 600
+parity: $(VENV)/.installed-test
+	$(BIN)/dvc repro preprocess
+	$(BIN)/python -m uwdepth.tools.parity --steps $(PARITY_STEPS)
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uwdepth.tools.bench --out reports

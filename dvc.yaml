@@ -84,15 +84,13 @@ stages:
       - src/uwdepth/method
       - src/uwdepth/models
       - data/cache
-    params:                         # exactly what the shared start reads: not the rows' train.steps, lr_step, workers, threads
+    params:                         # exactly what the starts read: not the rows' train.steps, lr_step, seeds, workers, threads
       - pretrain
       - model
       - train.frame_ids
       - train.batch_size
       - train.lr
       - train.lr_gamma
-      - train.seeds                 # its first seed
-      - train.checkpoint_every
       - train.log_every
       - train.device
       - train.init_from
@@ -207,8 +205,10 @@ stages:
       - data/models/pretrain
       - data/cache
       - data/raw
+      - data/splits
     params:
       - eval
+      - pretrain.seeds
       - train.device
     outs:
       - data/eval/start
@@ -242,6 +242,7 @@ stages:
         - data/models/${key}
         - data/cache
         - data/raw
+        - data/splits
       params:
         - eval
         - train.seeds
@@ -313,6 +314,7 @@ stages:
       - data/models/uwnet
       - data/cache
       - data/raw
+      - data/splits
     params:
       - eval
       - uwnet.enabled
@@ -342,6 +344,7 @@ stages:
       - src/uwdepth/evaluation/evaluate.py
       - src/uwdepth/evaluation/frame_gap.py
       - src/uwdepth/evaluation/figures.py
+      - src/uwdepth/evaluation/learning_curve.py
       - src/uwdepth/evaluation/metrics.py
       - src/uwdepth/evaluation/priors.py
       - src/uwdepth/evaluation/report.py
@@ -354,11 +357,23 @@ stages:
       - reports/train
       - data/cache
       - data/raw
+      - reports/pilot               # the learning-curve pilot (make pilot): its curve and the steps it chose
     params:
       - ablations
       - report
       - eval.bg_scenes
       - train.seeds
+      - pretrain                    # the starts' curves, and the setting the pilot's choice holds for
+      - pilot.row
+      - train.frame_ids
+      - train.lr_step
+      - train.steps                 # against the pilot's choice, for this setting (below)
+      - train.lr
+      - train.batch_size
+      - model
+      - data.source
+      - preprocess.width
+      - preprocess.height
       - loss.alpha
       - loss.lvw
       - loss.corr.enabled
@@ -379,7 +394,7 @@ stages:
       - reports/metrics:
           cache: false
 
-# `dvc plots show`: one overlay per training term (every row and seed, and the shared start's two
+# `dvc plots show`: one overlay per training term (every row and seed, and each start's two
 # phases; template in .dvc/plots/overlay.json) and the report's figures.
 plots:
   - total loss:

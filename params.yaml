@@ -50,10 +50,10 @@ model:
   pretrained: null
   pose_pretrained: null
 train:
-  steps: 320
+  steps: 1400
   batch_size: 8
   lr: 0.0002
-  lr_step: 240
+  lr_step: 1400
   lr_gamma: 0.1
   frame_ids:
   - 0
@@ -63,7 +63,7 @@ train:
   - 0
   - 1
   - 2
-  checkpoint_every: 40
+  checkpoint_every: 100
   log_every: 20
   device: auto
   threads: null
@@ -73,10 +73,23 @@ train:
   keep: last
 pretrain:
   enabled: true
+  seeds:
+  - 0
+  - 1
+  - 2
+  checkpoint_every: 100
   steps: 800
   lr_step: 600
   underwater_steps: 0
   underwater_lr_step: 1
+pilot:
+  row: baseline
+  seeds:
+  - 0
+  - 1
+  steps: 3200
+  val_every: 100
+  max_steps: 1400
 loss:
   alpha: 0.1
   smoothness: 0.001

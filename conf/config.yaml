@@ -1,7 +1,8 @@
 # Every knob of the pipeline, grouped by stage; validated when a stage starts. This file and the
 # profiles beside it compose params.yaml: `dvc exp run -S data=flsea -S model=paper -S hardware=gpu`
 # composes and runs (Hydra), `make params` writes params.yaml for `dvc repro`. Values marked ???
-# come from the profiles: data=synthetic|flsea|folder, model=small|paper, hardware=cpu|gpu; the
+# come from the profiles: data=synthetic|flsea|folder, model=small|paper, hardware=cpu|gpu,
+# profile=standard|quick (a smoke run in about 10 minutes); the
 # trained rows (ablations) from rows=claims|paper|full (a profile may choose them: data=folder trains full).
 defaults:
   - _self_
@@ -9,13 +10,14 @@ defaults:
   - data: synthetic
   - model: small
   - hardware: cpu
+  - profile: standard
 
 data:
   source: ???                # synthetic | flsea | folder
   val_frames: ???            # per scene, before the test frames
   train_only_scenes: ???     # wholly in train
   embedded_twin: false       # data without an in-air twin (flsea, folder): render the benchmark's twin
-                             # scenes (data.synthetic) beside it, for the shared start's in-air phase
+                             # scenes (data.synthetic) beside it, for the starts' in-air phase
   synthetic:
     seed: 0
     scenes: 4
@@ -91,12 +93,26 @@ train:
                              # AbsRel, RMSE and a1 where it has ground truth (curves val/*)
   keep: last                 # the weights a row publishes: last | best (lowest val AbsRel, else val loss)
 
-pretrain:                    # the start every row shares, Monodepth2's recipe (alpha 0.15, no additions)
+pretrain:                    # the rows' starts, Monodepth2's recipe (alpha 0.15, no additions)
   enabled: true
+  seeds:                     # one start per seed: seed s of every row starts from start s
+    - 0
+    - 1
+    - 2
+  checkpoint_every: 100
   steps: ???                 # in air on the twin scenes: the embedded analogue of KITTI weights
   lr_step: ???
   underwater_steps: ???      # then underwater on the training frames (0: none)
   underwater_lr_step: ???
+
+pilot:                       # `make pilot`: the learning curve that fixes train.steps before any verdict is read
+  row: baseline
+  seeds:                     # its starts: each must be in pretrain.seeds
+    - 0
+    - 1
+  steps: 3200                # at train.lr, constant
+  val_every: 100
+  max_steps: 1400            # the budget: the most steps per row that fit 90 minutes on the slower machine (README: the protocol)
 
 loss:
   alpha: 0.1                 # L1 weight; 1 - alpha goes to SSIM

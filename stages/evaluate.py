@@ -23,7 +23,7 @@ def main(argv=None):
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--ablation", help="the row to evaluate (default: the one in DVC_STAGE, evaluate@<row>)")
     group.add_argument("--priors", action="store_true", help="evaluate the non-learned baselines")
-    group.add_argument("--start", action="store_true", help="evaluate the start the rows share (pretrain)")
+    group.add_argument("--start", action="store_true", help="evaluate the rows' starts (pretrain, one per seed)")
     args = parser.parse_args(argv)
     params = load_params()
     layout.set_max_pixels(params.data.max_pixels)
@@ -43,26 +43,27 @@ def main(argv=None):
         split = cache.split("test")
         test = evaluate.load_test_frames(scenes, split.ids, cfg.bg_scenes)
         frames = np.asarray(split.frames)
+        # The average-scene map: a row of its own among the priors, and the layout scene_r looks beyond.
+        mean_depth = evaluate.mean_training_depth(scenes, layout.read_split("data/splits", "train"), test[0].gt.shape)
         if args.priors:
-            mean_depth = evaluate.mean_training_depth(scenes, layout.read_split("data/splits", "train"), test[0].gt.shape)
             rows = evaluate.evaluate_priors(test, frames, mean_depth, cfg.min_depth, cfg.max_depth)
             evaluate.write_per_frame(frames_dir / "per_frame.csv", rows)
             out.write_json(report, {"ablation": name, "rows": {k: evaluate.without_frames(v) for k, v in rows.items()}})
             print("evaluate@priors: " + ", ".join(f"{k} AbsRel {v['overall']['abs_rel']:.3f}" for k, v in rows.items()))
             return 0
         device = str(select_device(params.train.device))
-        if args.start and not (START / "model.json").exists():
+        if args.start and not (ckpt.start_folder(START, params.pretrain.seeds[0]) / "model.json").exists():
             out.write_json(report, {"ablation": name, "skipped": "the rows start from random weights"})
             print("evaluate@start: skipped, the rows start from random weights")
             return 0
-        folders = {"s0": START} if args.start else {f"s{seed}": Path("data/models") / name / f"s{seed}"
-                                                    for seed in params.train.seeds}
+        seeds, root = (params.pretrain.seeds, START) if args.start else (params.train.seeds, Path("data/models") / name)
+        folders = {f"s{seed}": ckpt.start_folder(root, seed) for seed in seeds}
         per_seed = {}
         for seed, folder in folders.items():
             net, info = ckpt.load_depth_model(folder)
             disps = evaluate.predict_disparity(net, frames, info["min_depth"], info["max_depth"], cfg.batch_size, device)
             np.save(frames_dir / f"disp_{seed}.npy", disps.astype(np.float16))
-            per_seed[seed] = evaluate.evaluate_depths(test, None, list(disps), cfg.min_depth, cfg.max_depth)
+            per_seed[seed] = evaluate.evaluate_depths(test, None, list(disps), cfg.min_depth, cfg.max_depth, mean_depth)
         evaluate.write_per_frame(frames_dir / "per_frame.csv", per_seed)
         result = evaluate.seeds_report(name, per_seed)
         out.write_json(report, result)

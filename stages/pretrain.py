@@ -1,22 +1,27 @@
-"""Stage pretrain: the start every row shares. Monodepth2's recipe in air on the benchmark's twin
-scenes (the embedded analogue of KITTI weights; rendered beside FLSea or footage with
-data.embedded_twin), then, with pretrain.underwater_steps, underwater on the training frames; or
-train.init_from's published weights, checked, as the start."""
+"""Stage pretrain: the rows' starts, one per seed in pretrain.seeds (data/models/pretrain/s<seed>).
+Monodepth2's recipe in air on the benchmark's twin scenes (the embedded analogue of KITTI weights;
+rendered beside FLSea or footage with data.embedded_twin), then, with pretrain.underwater_steps,
+underwater on the training frames; or train.init_from's published weights, checked, as every
+seed's start. The seeds train side by side."""
 
 import dataclasses
 import shutil
 import sys
 from pathlib import Path
 
+import torch
+
 from uwdepth.atomic import stage_outputs, to_json
 from uwdepth.config import HomomorphicConfig, LossConfig, load_params, resolution_scale
 from uwdepth.data.cache import Cache
 from uwdepth.errors import ConfigError, run_cli
 from uwdepth.evaluation.metrics import depth_metrics
-from uwdepth.method.runs import remove_watch, train_logged
+from uwdepth.device import select_device
+from uwdepth.method.runs import plan_workers, remove_watch, train_side_by_side
 from uwdepth.method.train import RunConfig
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models.build import build_networks
+from uwdepth.models.checkpoint import start_folder
 
 OUT, LIVE, SUMMARY = Path("data/models/pretrain"), Path("reports/train/pretrain"), Path("reports/train/pretrain.json")
 WORK, WATCH = Path("data/checkpoints/pretrain"), Path("reports/live/pretrain")
@@ -46,48 +51,65 @@ def main(argv=None):
     cfg = params.pretrain
     cache = Cache("data/cache")
     # Monodepth2's own recipe in both phases: alpha 0.15, no underwater additions (their settings at
-    # defaults, so that changing them does not invalidate the shared start).
+    # defaults, so that changing them does not invalidate the starts).
     loss = LossConfig(alpha=0.15, smoothness=params.loss.smoothness, automask=params.loss.automask)
     augment = dataclasses.replace(params.augment, homomorphic=HomomorphicConfig())
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
 
-    def phase(steps: int, lr_step: int, use_twin: bool) -> RunConfig:
-        run = RunConfig.from_config(params.train, params.model, loss, augment, params.train.seeds[0], steps=steps,
-                                    use_twin=use_twin, scale=scale, lr_step=lr_step)
-        return dataclasses.replace(run, keep="last")  # the shared start is where its recipe ends, not a row's choice
+    seeds = cfg.seeds
+    workers, threads = plan_workers(len(seeds), cuda=select_device(params.train.device).type == "cuda")
+    if workers == 1:
+        torch.set_num_threads(threads)
+
+    def phase(name: str, steps: int, lr_step: int, use_twin: bool, weights: Path, curves: Path,
+              starts: dict[int, Path | None]) -> dict:
+        """One phase for every seed, side by side; its summaries by seed."""
+        jobs = []
+        for k, seed in enumerate(seeds):
+            run = RunConfig.from_config(params.train, params.model, loss, augment, seed, steps=steps,
+                                        use_twin=use_twin, scale=scale, lr_step=lr_step)
+            # the start is where its recipe ends, not a row's choice, and checkpoints on its own interval
+            run = dataclasses.replace(run, keep="last", checkpoint_every=cfg.checkpoint_every)
+            work = WORK / f"s{seed}" / name
+            jobs.append((run, cache.root, start_folder(weights, seed), work, start_folder(curves, seed) / name,
+                         starts[seed], k == 0, start_folder(WATCH, seed) / name, depth_metrics))
+        return {f"s{seed}": r for seed, r in zip(seeds, train_side_by_side(jobs, workers, threads))}
 
     with stage_outputs() as out:
         weights, curves = out.dir(OUT), out.dir(LIVE)
-        info, start = {"phases": {}}, None
+        info = {"seeds": seeds, "workers": workers, "threads_per_worker": threads, "phases": {}}
+        starts = dict.fromkeys(seeds)
         if params.train.init_from:
             source = Path(params.train.init_from)
             nets = build_networks(params.model)
             ckpt.load_weights(source, nets.depth, nets.pose)  # refuses a mismatching architecture here
-            start, info["from"] = source, str(source)
+            starts, info["from"] = dict.fromkeys(seeds, source), f"{source} (every seed)"
         elif not cfg.enabled or not cache.has_in_air():
             info["from"] = imagenet_or_refuse(params.model, refuse=cfg.enabled)
         else:
-            air = WORK / "air" / "weights"
-            info["phases"]["in_air"] = train_logged(phase(cfg.steps, cfg.lr_step, True), cache, air, WORK / "air",
-                                                    curves / "in_air", None, watch=WATCH / "in_air",
-                                                    val_metrics=depth_metrics)
+            air = WORK / "air_weights"
+            info["phases"]["in_air"] = phase("in_air", cfg.steps, cfg.lr_step, True, air, curves, starts)
             own = cache.manifest["splits"]["train"]["twin"]
-            start, info["from"] = air, "in-air twin" if own else "the benchmark's in-air twin, rendered beside the data"
+            starts = {seed: start_folder(air, seed) for seed in seeds}
+            info["from"] = "in-air twin" if own else "the benchmark's in-air twin, rendered beside the data"
         if cfg.enabled and cfg.underwater_steps:
-            info["phases"]["underwater"] = train_logged(phase(cfg.underwater_steps, cfg.underwater_lr_step, False),
-                                                        cache, weights, WORK / "underwater", curves / "underwater", start,
-                                                        watch=WATCH / "underwater", val_metrics=depth_metrics)
+            info["phases"]["underwater"] = phase("underwater", cfg.underwater_steps, cfg.underwater_lr_step, False,
+                                                 weights, curves, starts)
             info["from"] += ", then underwater with Monodepth2's recipe"
-        elif start is not None:
-            for name in [*ckpt.WEIGHT_FILES, ckpt.MODEL_INFO]:
-                if (start / name).exists():
-                    shutil.copy2(start / name, weights / name)
-        info["weights"] = start is not None or bool(cfg.enabled and cfg.underwater_steps)
-        # Only what decides the start goes beside the weights (timings would change the folder's hash).
-        (weights / "INFO.json").write_text(to_json({"weights": info["weights"], "from": info["from"]}))
+        else:
+            for seed, start in starts.items():
+                if start is None:
+                    continue
+                start_folder(weights, seed).mkdir()
+                for name in [*ckpt.WEIGHT_FILES, ckpt.MODEL_INFO]:
+                    if (start / name).exists():
+                        shutil.copy2(start / name, start_folder(weights, seed) / name)
+        info["weights"] = any(s is not None for s in starts.values()) or bool(cfg.enabled and cfg.underwater_steps)
+        # Only what decides the starts goes beside the weights (timings would change the folder's hash).
+        (weights / "INFO.json").write_text(to_json({"weights": info["weights"], "from": info["from"], "seeds": seeds}))
         out.write_json(SUMMARY, info)
     remove_watch(WATCH)
-    print(f"pretrain: {info['from']}")
+    print(f"pretrain: {len(seeds)} start(s) from {info['from']}")
 
 
 if __name__ == "__main__":

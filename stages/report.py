@@ -13,12 +13,11 @@ from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.evaluation import claims as verdicts
 from uwdepth.evaluation import report
 from uwdepth.evaluation.evaluate import read_per_frame
-from uwdepth.evaluation.figures import FigureSettings, curve_tables, make_figures, smoothness_shares
+from uwdepth.evaluation.figures import FigureSettings, curve_tables, learning_curve_figure, make_figures, smoothness_shares
+from uwdepth.evaluation.learning_curve import pilot_setting, read_choice, steps_note
 
 REPORTS = Path("reports")
-# The benchmark's own sanity check beside the paper's claims: does the network beat the mean map?
-AVERAGE_SCENE = verdicts.Claim("ref", "the baseline beats the average-scene map", "abs_rel",
-                               ("average_scene", "baseline"), -1)
+PILOT = REPORTS / "pilot"
 # Beside claim (c): LVW with its weights at mean 1 per image, which keeps the reprojection term's size
 # against smoothness (the paper's LVW effect as the yardstick).
 LVW_CONTROL = (verdicts.Claim("c, control", "LVW at mean-1 weights lowers AbsRel", "abs_rel", ("alpha", "lvw_control"),
@@ -52,7 +51,8 @@ def main(argv=None):
     extra = {name: e for name, e in (("start", start), ("uwnet", uwnet)) if "mean" in e}
     with stage_outputs() as out:
         figures, metrics, curves = (out.dir(REPORTS / name) for name in ("figures", "metrics", "curves"))
-        curve_data = curve_tables(tuple(params.ablations), tuple(params.train.seeds))
+        curve_data = curve_tables(tuple(params.ablations), tuple(params.train.seeds),
+                                  start_seeds=tuple(params.pretrain.seeds))
         for term, table in curve_data.items():
             table.to_csv(curves / f"{term}.tsv", sep="\t", index=False, float_format="%.6g")
         if all("skipped" in e for e in evals.values()):
@@ -61,23 +61,29 @@ def main(argv=None):
             out.write_json(REPORTS / "claims.json", [])
             return 0
         tables = {name: _per_frame(name) for name, e in evals.items() if "mean" in e}
-        claims = verdicts.evaluate_claims(tables)
         prior_frames = _per_frame("priors")
         average = prior_frames[prior_frames["run"] == "average_scene"]
-        checks = verdicts.evaluate_claims({"average_scene": average, **tables}, [AVERAGE_SCENE]) if len(average) else []
-        checks += verdicts.evaluate_claims(tables, LVW_CONTROL)
+        precondition = verdicts.evaluate_precondition({"average_scene": average, **tables}) if len(average) else []
+        claims = verdicts.with_precondition(verdicts.evaluate_claims(tables), precondition)
+        checks = verdicts.with_precondition(verdicts.evaluate_claims(tables, LVW_CONTROL), precondition)[len(precondition):]
         rows = {name: params.ablation(name) for name in params.ablations}
         frame = report.ablation_frame({**evals, **extra}, rows, priors.get("rows"))
         out.write_json(REPORTS / "claims.json", claims)
         report.write_metrics(metrics, report.metrics_files({**evals, **extra}, claims))
         out.write_text(REPORTS / "ablation.csv", frame.to_csv(index=False, float_format="%.5g"))
         captions = make_figures(figure_settings(params), {**evals, **extra}, figures)
+        choice = read_choice(PILOT / "choice.json")
+        steps_text, _ = steps_note(choice, params)
+        if choice is not None and choice["setting"] == pilot_setting(params):  # not another setting's curve
+            captions["learning_curve"] = learning_curve_figure(PILOT / "curves", choice, figures)
         lvw_rows = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and not loss.lvw.mean_one}
         controls = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and loss.lvw.mean_one}
         shares = report.smoothness_markdown(smoothness_shares(curve_data), lvw_rows, controls)
         out.write_text(REPORTS / "ablation.md", report.ablation_document(frame, len(params.train.seeds), claims, checks,
-                                                                         captions, uwnet.get("skipped")) + shares)
-    counts = {v: sum(c["verdict"] == v for c in claims) for v in verdicts.VERDICTS}
+                                                                         captions, uwnet.get("skipped"), steps_text)
+                       + shares)
+    counts = {v: sum(c["verdict"] == v for c in claims)
+              for v in (*verdicts.PRECONDITION_VERDICTS, *verdicts.VERDICTS)}
     print(f"report: {len(frame)} rows, {len(captions)} figures; claims {counts}")
 
 

@@ -1,4 +1,5 @@
-"""Stage train@<ablation>: self-supervised training of one row of the paper's Table I, once per seed."""
+"""Stage train@<ablation>: self-supervised training of one row of the paper's Table I, once per seed;
+seed s starts from the pretrain stage's start s."""
 
 import argparse
 import sys
@@ -36,9 +37,12 @@ def main(argv=None):
                  "cutoff_range_nyquist": cutoff_span(hom.variant, tuple(hom.cutoff_range)),
                  "lvw_kernel": runs[0].loss.lvw.kernel}
     start = Path("data/models/pretrain")
+    seeds = params.train.seeds
     summary = train_ablation(name, runs, cache, Path("data/models") / name, Path("data/checkpoints") / name,
                              Path("reports/train") / name, Path("reports/train") / f"{name}.json",
-                             pretrained_init(start), extra={"start": describe_start(start), "effective": effective},
+                             {seed: pretrained_init(start, seed) for seed in seeds},
+                             extra={"start": {f"s{seed}": describe_start(start, seed) for seed in seeds},
+                                    "effective": effective},
                              workers=workers, threads=threads, watch_dir=Path("reports/live") / name,
                              val_metrics=depth_metrics)
     fps = [r["frames_per_s"] for r in summary["runs"].values()]

@@ -56,7 +56,8 @@ TINY_PARAMS = {
     "data": {"val_frames": 1, "synthetic": {"scenes": 2, "frames": 10, "width": 96, "height": 60}},
     "preprocess": {"width": 64, "height": 32},
     "train": {"steps": 2, "batch_size": 2, "log_every": 1, "checkpoint_every": 1, "lr_step": 1, "seeds": [0]},
-    "pretrain": {"steps": 2, "lr_step": 1, "underwater_steps": 2, "underwater_lr_step": 1},
+    "pretrain": {"steps": 2, "lr_step": 1, "underwater_steps": 2, "underwater_lr_step": 1, "seeds": [0],
+                 "checkpoint_every": 1},
     "augment": {"homomorphic": {"variants": 1}},
     "eval": {"test_frames": 3},
     "report": {"preview_frames": 2, "max_frame_gap": 2},
@@ -90,7 +91,8 @@ def make_project(root: Path, overrides: dict | None = None, profiles: bool = Fal
 
     work = root / "project"
     work.mkdir(parents=True)
-    items = ["dvc.yaml", "stages", "src", ".dvcignore", ".gitignore", "data/.gitignore"]
+    items = ["dvc.yaml", "stages", "src", ".dvcignore", ".gitignore", "data/.gitignore",
+             "reports/pilot"]  # the report's dep: the committed pilot (of another setting than the tiny one)
     items += ["conf"] if profiles else []
     for item in items:
         source, target = REPO / item, work / item

@@ -1,4 +1,5 @@
-"""Verdicts on the paper's claims: paired differences, the run-level t interval, the four-way rule."""
+"""Verdicts on the paper's claims: paired differences, the run-level t interval, the five-way rule,
+and claim (0), the precondition."""
 
 import itertools
 import math
@@ -11,7 +12,11 @@ from uwdepth.evaluation.claims import (
     CLAIMS,
     Claim,
     compare,
+    NOT_JUDGED,
+    NOT_LEARNED,
+    NOT_SHOWN,
     evaluate_claims,
+    evaluate_precondition,
     paired_differences,
     run_level_interval,
     t_quantile_975,
@@ -53,9 +58,13 @@ def test_the_interval_is_a_t_interval_over_seeds():
     (-0.3, -0.1, -1, None, "reproduced"), (0.1, 0.3, -1, None, "contradicted"), (0.1, 0.3, +1, None, "reproduced"),
     (-0.3, -0.1, +1, None, "contradicted"), (-0.1, 0.2, -1, None, "inconclusive"),
     (-0.1, 0.2, -1, -0.15, "smaller than the paper's"), (-0.1, 0.2, -1, -0.05, "inconclusive"),
-    (-0.1, 0.2, +1, 0.3, "smaller than the paper's"), (-0.3, -0.1, -1, -0.5, "reproduced"),
+    (-0.1, 0.2, +1, 0.3, "smaller than the paper's"),
+    # size: holding the paper's effect, or beyond it, is full size; short of it, smaller
+    (-0.6, -0.1, -1, -0.5, "reproduced"), (-0.8, -0.6, -1, -0.5, "reproduced"),
+    (-0.3, -0.1, -1, -0.5, "reproduced, smaller than the paper's"),
+    (0.1, 0.3, +1, 0.2, "reproduced"), (0.05, 0.15, +1, 0.3, "reproduced, smaller than the paper's"),
 ])
-def test_four_way_verdict_rule(low, high, direction, paper, expected):
+def test_five_way_verdict_rule(low, high, direction, paper, expected):
     assert verdict(low, high, direction, paper) == expected
 
 
@@ -76,7 +85,9 @@ def test_clear_effects_noise_and_effects_smaller_than_the_papers():
     better = table(base - 0.05 + rng.normal(0, 0.01, base.shape))
     noise = table(base + rng.normal(0, 0.001, base.shape))
     paper_halves = Claim("f", "t", "abs_rel", ("a", "b"), -1, (0.2, 0.1))  # the paper: -50 %
-    assert compare(table(base), better, paper_halves)["verdict"] == "reproduced"
+    paper_quarter = Claim("f", "t", "abs_rel", ("a", "b"), -1, (0.2, 0.15))  # -25 %: about the -0.05 here
+    assert compare(table(base), better, paper_quarter)["verdict"] == "reproduced"
+    assert compare(table(base), better, paper_halves)["verdict"] == "reproduced, smaller than the paper's"
     assert compare(table(base), better, Claim("f", "t", "abs_rel", ("a", "b"), +1))["verdict"] == "contradicted"
     small = compare(table(base), noise, paper_halves)
     assert small["ci_low"] < 0 < small["ci_high"] and small["verdict"] == "smaller than the paper's"
@@ -124,3 +135,55 @@ def test_the_papers_table_shows_its_own_switches_for_rows_this_run_did_not_train
     assert rows["lvw_aug"] == ["", "x", "x", "0.10"] and rows["corr_aug"] == ["x", "", "x", "0.10"]
     assert rows["full"] == ["x", "x", "x", "0.10"] and rows["baseline"] == ["", "", "", "0.15"]
     assert rows["uwnet"] == ["", "", "", ""]
+
+
+def test_claim_zero_holds_only_where_the_baseline_clearly_beats_the_layout():
+    rng = np.random.default_rng(1)
+    layout = table(np.full((1, 40), 0.2))  # the average-scene map: one run, compared with every seed
+    layout = layout.assign(rmse=1.0, run="average_scene")  # as the priors' per-frame table names it
+    better = table(0.15 + rng.normal(0, 0.005, (3, 40))).assign(rmse=0.8)
+    worse = table(0.25 + rng.normal(0, 0.005, (3, 40))).assign(rmse=1.2)
+    tied = table(0.2 + rng.normal(0, 0.02, (3, 40))).assign(rmse=1.0)
+    assert [c["verdict"] for c in evaluate_precondition({"average_scene": layout, "baseline": better})] == ["holds"] * 2
+    assert [c["verdict"] for c in evaluate_precondition({"average_scene": layout, "baseline": worse})] == ["fails"] * 2
+    assert evaluate_precondition({"average_scene": layout, "baseline": tied})[0]["verdict"] == "fails"
+    assert evaluate_precondition({"baseline": better}) == []  # no ground truth for a layout: not judged
+    one_seed = better[better["run"] == "s0"]
+    assert {c["verdict"] for c in evaluate_precondition({"average_scene": layout, "baseline": one_seed})} == {
+        "not judged"}  # one seed: no interval, so neither holds nor fails
+
+
+def test_every_verdict_carries_the_note_where_claim_zero_did_not_hold():
+    from uwdepth.evaluation.claims import with_precondition
+
+    claim = {"claim": "(a) x", "verdict": "reproduced"}
+    held = [{"claim": "(0) x", "verdict": "holds", "ci_low": -0.2}, {"claim": "(0) y", "verdict": "holds", "ci_low": -0.1}]
+    worse = [held[0], {"claim": "(0) y", "verdict": "fails", "ci_low": 0.01}]
+    not_shown = [held[0], {"claim": "(0) y", "verdict": "fails", "ci_low": -0.01}]
+    assert with_precondition([claim], held) == [*held, claim]
+    assert with_precondition([claim], worse)[-1]["caveat"] == NOT_LEARNED
+    assert with_precondition([claim], not_shown)[-1]["caveat"] == NOT_SHOWN
+    assert with_precondition([claim], [])[-1]["caveat"] == NOT_JUDGED  # not judged is not held
+    unjudged = [{"claim": "(0) x", "verdict": "not judged", "ci_low": None}] * 2
+    assert with_precondition([claim], unjudged)[-1]["caveat"] == NOT_JUDGED
+
+
+def test_the_report_leads_with_claim_zero_and_marks_every_verdict_of_a_run_that_did_not_learn():
+    from uwdepth.evaluation import report
+    from uwdepth.evaluation.claims import with_precondition
+
+    layout = table(np.full((1, 20), 0.2)).assign(run="average_scene", rmse=1.0)
+    tied = table(0.2 + np.random.default_rng(2).normal(0, 0.02, (3, 20))).assign(rmse=1.0)
+    precondition = evaluate_precondition({"average_scene": layout, "baseline": tied})
+    claim = compare(table(np.full((3, 20), 0.2)), table(np.full((3, 20), 0.1)), Claim("f", "t", "abs_rel", ("a", "b"), -1))
+    claims = with_precondition([{"claim": "(f) t", "metric": "abs_rel", "rows": ["a", "b"], **claim}], precondition)
+    from uwdepth.config import AugmentConfig, LossConfig
+
+    metrics = {k: 0.1 for k in report.COLUMNS}
+    frame = report.ablation_frame({"baseline": {"mean": metrics, "std": metrics, "seeds": {"0": {}}}},
+                                  {"baseline": (LossConfig(alpha=0.15), AugmentConfig())}, None)
+    text = report.ablation_document(frame, 3, claims, [], {}, None, "The rows trained 5 steps.")
+    first = text.split("## This run")[0]
+    assert "(0) the baseline beats the average-scene map in AbsRel: **fails**" in first
+    assert "**Not shown**" in first and "The rows trained 5 steps." in first  # the tie's interval holds 0
+    assert f"**reproduced** ({NOT_SHOWN})" in report.claims_markdown(claims)

@@ -201,7 +201,7 @@ def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
 
     shutil.copytree(REPO / "conf", tmp_path / "conf")
     shutil.copy(REPO / "params.yaml", tmp_path / "params.yaml")
-    edited = (tmp_path / "params.yaml").read_text().replace("\n  steps: 320\n", "\n  steps: 321\n", 1)
+    edited = (tmp_path / "params.yaml").read_text().replace("\n  steps: 1400\n", "\n  steps: 1401\n", 1)
     (tmp_path / "params.yaml").write_text(edited)
     assert "make params would drop" in compose_params(tmp_path)
     assert (tmp_path / "params.yaml").read_text() == edited

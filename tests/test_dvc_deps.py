@@ -88,12 +88,13 @@ def test_no_stage_can_be_restored_from_the_run_cache_instead_of_running():
         assert uncached, f"{name}: every plain output is cached"
 
 
-ROW_ONLY_TRAIN = ("train.steps", "train.lr_step", "train.workers", "train.threads")
+ROW_ONLY_TRAIN = ("train.steps", "train.lr_step", "train.workers", "train.threads", "train.seeds",
+                  "train.checkpoint_every")
 
 
 def test_the_shared_start_tracks_none_of_the_rows_own_params():
-    """pretrain reads train.frame_ids, lr, ... but not the rows' schedule or their parallelism: a
-    change of those re-runs the rows, never the 14-minute shared start."""
+    """pretrain reads train.frame_ids, lr, ... but not the rows' schedule, seeds or parallelism: a
+    change of those (`-S 'train.seeds=[0]'`) re-runs the rows, never the starts (pretrain.seeds)."""
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
     tracked = stages["pretrain"]["params"]
     assert "train" not in tracked and not set(ROW_ONLY_TRAIN) & set(tracked)

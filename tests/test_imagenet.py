@@ -1,5 +1,5 @@
 """ImageNet starts from local files written in torchvision's ResNet-18 and HRNet-W18's layouts, and
-the shared start's refusal to pretrain on nothing."""
+the pretrain stage's refusal to pretrain on nothing."""
 
 import importlib.util
 

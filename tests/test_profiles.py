@@ -83,3 +83,29 @@ def test_the_readme_profiles(tmp_path):
     gpu = parse_params(compose(tmp_path, ["data=flsea", "data.flsea.root=/data/FLSea-VI", "model=paper",
                                           "hardware=gpu"]))
     assert gpu.train.device == "cuda"
+
+
+def test_the_quick_profile_is_a_smoke_run_of_the_same_pipeline(tmp_path):
+    standard, quick = parse_params(compose(tmp_path, [])), parse_params(compose(tmp_path, ["profile=quick"]))
+    assert quick.ablations == standard.ablations and quick.train.steps < standard.train.steps
+    assert quick.train.seeds == quick.pretrain.seeds == [0, 1]  # an interval needs two seeds, each its own start
+    assert quick.pretrain.steps < standard.pretrain.steps
+
+
+def test_the_default_steps_are_the_committed_pilots_choice():
+    """train.steps of the embedded benchmark come from reports/pilot (make pilot), for this very setting."""
+    import json
+
+    from uwdepth.config import load_params
+    from uwdepth.evaluation.learning_curve import pilot_setting, steps_note
+
+    from uwdepth.evaluation.learning_curve import choose_steps, read_val_curves
+
+    params = load_params(REPO / "params.yaml")
+    choice = json.loads((REPO / "reports" / "pilot" / "choice.json").read_text())
+    assert choice["setting"] == pilot_setting(params) and params.train.steps == choice["steps"]
+    # the committed choice is the rule applied to the committed curves, not a number typed in
+    again = choose_steps(read_val_curves(REPO / "reports" / "pilot" / "curves", choice["seeds"]), params.pilot.max_steps)
+    assert (again.plateau, again.steps) == (choice["plateau"], choice["steps"])
+    assert steps_note(choice, params)[1]
+    assert params.train.lr_step >= params.train.steps  # the pilot's constant rate: no drop within the run

@@ -1,5 +1,7 @@
+import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,3 +241,33 @@ def test_training_keeps_freed_memory_where_the_c_library_allows(monkeypatch, tmp
                         loop.Checkpoint(tmp_path / "state.pt", "fingerprint"), snapshot=dict,
                         restore=lambda state: None, progress=False)
     assert calls == [1]  # the training loop sets it, once
+
+
+def test_each_seed_trains_from_its_own_start(tiny_cache, tmp_path, monkeypatch):
+    """pretrain trains one start per seed of pretrain.seeds, each with that seed; train@<row> seed s
+    starts from start s and names it, with its weights' hash, in the row's summary."""
+    import runpy
+
+    import yaml
+
+    from conftest import REPO, TINY_PARAMS, merge
+
+    params = merge(merge(yaml.safe_load((REPO / "params.yaml").read_text()), TINY_PARAMS),
+                   {"train": {"seeds": [0, 1], "validate": False, "workers": 1},
+                    "pretrain": {"seeds": [0, 1], "underwater_steps": 0}, "ablations": {"baseline": {}}})
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "cache").symlink_to(tiny_cache / "cache")
+    monkeypatch.chdir(tmp_path)
+    for stage, argv in (("pretrain", []), ("train", ["--ablation", "baseline"])):
+        monkeypatch.setattr("sys.argv", [stage, *argv])
+        with pytest.raises(SystemExit) as done:
+            runpy.run_path(str(REPO / "stages" / f"{stage}.py"), run_name="__main__")
+        assert done.value.code in (0, None)
+    starts = tmp_path / "data" / "models" / "pretrain"
+    assert json.loads((starts / "INFO.json").read_text())["seeds"] == [0, 1]
+    assert not _same_weights(starts / "s0", starts / "s1")  # two starts, not one copied
+    summary = json.loads((tmp_path / "reports" / "train" / "baseline.json").read_text())
+    assert [summary["start"][s]["folder"] for s in ("s0", "s1")] == [str(Path("data/models/pretrain") / s)
+                                                                     for s in ("s0", "s1")]
+    assert summary["start"]["s0"]["sha256"] != summary["start"]["s1"]["sha256"]

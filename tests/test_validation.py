@@ -14,6 +14,7 @@ from uwdepth.config import HomomorphicConfig, SyntheticConfig
 from uwdepth.data.cache import Cache
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.method.loop import Checkpoint, Schedule, resumable_loop
+from uwdepth.errors import ConfigError
 from uwdepth.method.runs import TrainingLog, describe_start
 from uwdepth.method.train import train
 from uwdepth.models import checkpoint as ckpt
@@ -152,12 +153,16 @@ def test_ending_a_log_survives_a_seed_beside_it_removing_dvclives_step_signal(va
     assert (tmp_path / "live" / "metrics.json").exists()  # and everything before the signal was written
 
 
-def test_a_rows_summary_names_its_start_and_its_weights_hashes(tmp_path):
-    assert describe_start(tmp_path / "none") == {"from": "random initialisation"}
+def test_a_rows_summary_names_its_seeds_own_start_and_its_weights_hashes(tmp_path):
+    assert describe_start(tmp_path / "none", 0) == {"from": "random initialisation"}
     folder = tmp_path / "pretrain"
-    folder.mkdir()
-    (folder / "INFO.json").write_text(json.dumps({"weights": True, "from": "in-air twin"}))
-    (folder / "depth.pth").write_bytes(b"abc")
-    start = describe_start(folder)
-    assert start["from"] == "in-air twin" and start["folder"] == str(folder)
+    for seed, content in ((0, b"abc"), (1, b"xyz")):
+        (folder / f"s{seed}").mkdir(parents=True)
+        (folder / f"s{seed}" / "depth.pth").write_bytes(content)
+    (folder / "INFO.json").write_text(json.dumps({"weights": True, "from": "in-air twin", "seeds": [0, 1]}))
+    start = describe_start(folder, 0)
+    assert start["from"] == "in-air twin" and start["folder"] == str(folder / "s0")
     assert start["sha256"] == {"depth.pth": "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"}
+    assert describe_start(folder, 1)["sha256"] != start["sha256"]
+    with pytest.raises(ConfigError, match="no start for seed 2"):  # never random weights without a word
+        describe_start(folder, 2)

@@ -21,3 +21,5 @@ eval:
   bg_scenes: []
 pretrain:
   enabled: true
+  seeds:
+    - 0

@@ -1,8 +1,8 @@
 # @package _global_
-# The rows that the paper's claims (a)-(f) compare, seven of Table I's nine: the default run. Ten
-# rows took 75.6 minutes on a slow 2-core machine, over the 60-minute budget; the rule is fewer rows,
-# not fewer steps (README, Results). -S rows=paper adds the other two rows of Table I and the LVW
-# control without retraining these. Each row overrides any keys of loss and augment.
+# The rows that the paper's claims (a)-(f) compare, seven of Table I's nine: the default run. Fewer
+# rows rather than fewer steps keeps the run in its budget (README, Results). -S rows=paper adds the
+# other two rows of Table I and the LVW control without retraining these. Each row overrides any
+# keys of loss and augment.
 ablations:
   baseline: {loss: {alpha: 0.15}}
   alpha:    {loss: {alpha: 0.1}}

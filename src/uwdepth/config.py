@@ -88,7 +88,7 @@ class DataConfig:
     motion_target_px: float = _bounded(3.0, 0.1, 100.0)  # every: auto aims at this median flow at training size
     max_pixels: int = _bounded(50_000_000, 1, 10_000_000_000)  # an image declaring more is refused before decoding
     train_only_scenes: list[str] = _names("canyon_1")
-    embedded_twin: bool = False  # also render the benchmark's in-air twin, for the shared start's in-air phase
+    embedded_twin: bool = False  # also render the benchmark's in-air twin, for the starts' in-air phase
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     flsea: FlseaConfig = field(default_factory=FlseaConfig)
     folder: FolderConfig = field(default_factory=FolderConfig)
@@ -133,14 +133,14 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = _bounded(320, 1, 10_000_000)
+    steps: int = _bounded(1400, 1, 10_000_000)
     batch_size: int = _bounded(8, 1, 4096)
     lr: float = _bounded(2e-4, 1e-8, 1.0)
-    lr_step: int = _bounded(240, 1, 10_000_000)
+    lr_step: int = _bounded(1400, 1, 10_000_000)
     lr_gamma: float = _bounded(0.1, 0.0, 1.0)
     frame_ids: list[int] = _listed(0, -1, 1)
     seeds: list[int] = _listed(0, 1, 2, min=0, max=2**32 - 1)  # what torch.manual_seed and numpy take
-    checkpoint_every: int = _bounded(40, 1, 10_000_000)
+    checkpoint_every: int = _bounded(100, 1, 10_000_000)
     log_every: int = _bounded(20, 1, 10_000_000)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int | None = _bounded(None, 1, 1024)
@@ -152,15 +152,32 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class PretrainConfig:
-    """The start every row shares: Monodepth2's recipe in air on the twin scenes (the embedded
+    """The starts the rows train from: Monodepth2's recipe in air on the twin scenes (the embedded
     analogue of KITTI weights; steps), then underwater on the training frames (underwater_steps;
-    0 skips it). Each phase steps its learning rate down by train.lr_gamma at its lr_step."""
+    0 skips it). Each phase steps its learning rate down by train.lr_gamma at its lr_step. One start
+    per seed, trained with that seed: seed s of every row starts from start s, so an interval over
+    seeds covers a rerun of the whole pipeline, start included."""
 
     enabled: bool = True
+    seeds: list[int] = _listed(0, 1, 2, min=0, max=2**32 - 1)
+    checkpoint_every: int = _bounded(100, 1, 10_000_000)
     steps: int = _bounded(800, 1, 10_000_000)
     lr_step: int = _bounded(600, 1, 10_000_000)
     underwater_steps: int = _bounded(0, 0, 10_000_000)
     underwater_lr_step: int = _bounded(1, 1, 10_000_000)
+
+
+@dataclass(frozen=True)
+class PilotConfig:
+    """The learning-curve pilot (`make pilot`) that fixes the rows' steps before any verdict is read:
+    one row alone, from starts pretrain.seeds, at a constant learning rate, validated every val_every
+    steps; max_steps is the most steps per row that fit the time budget."""
+
+    row: str = "baseline"
+    seeds: list[int] = _listed(0, 1, min=0, max=2**32 - 1)
+    steps: int = _bounded(3200, 1, 10_000_000)
+    val_every: int = _bounded(100, 1, 10_000_000)
+    max_steps: int = _bounded(1400, 1, 10_000_000)
 
 
 @dataclass(frozen=True)
@@ -270,6 +287,7 @@ class Params:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    pilot: PilotConfig = field(default_factory=PilotConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # The rows are the experiment, not a default: conf/rows/ lists them, and nothing here repeats them.
@@ -455,6 +473,14 @@ def _check_consistency(params: Params) -> None:
         raise ConfigError("params.yaml: train.seeds must list at least one seed")
     if len(set(params.train.seeds)) != len(params.train.seeds):
         raise ConfigError(f"params.yaml: train.seeds must be distinct, got {params.train.seeds}")
+    if not params.pretrain.seeds:
+        raise ConfigError("params.yaml: pretrain.seeds must list at least one seed")
+    if len(set(params.pretrain.seeds)) != len(params.pretrain.seeds):
+        raise ConfigError(f"params.yaml: pretrain.seeds must be distinct, got {params.pretrain.seeds}")
+    no_start = [s for s in params.train.seeds if s not in params.pretrain.seeds]
+    if (params.pretrain.enabled or params.train.init_from) and no_start:
+        raise ConfigError(f"params.yaml: train.seeds {no_start} have no start of their own: add them to pretrain.seeds "
+                          f"(now {params.pretrain.seeds}); seed s of every row starts from start s")
     step = 2**params.uwnet.blocks
     if params.preprocess.width % step or params.preprocess.height % step:
         raise ConfigError(f"params.yaml: uwnet.blocks = {params.uwnet.blocks} needs preprocess.width and height to be "

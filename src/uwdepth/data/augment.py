@@ -44,7 +44,7 @@ def butterworth_highpass(height: int, width: int, cutoff, order: int = 2) -> np.
     """
     cutoff = np.asarray(cutoff, dtype=np.float64)
     dist = _frequency_distance(height, width)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # F = 0 (0/0 where F0 = 0 too): the DC term, set below
         gain = 1.0 / (1.0 + (cutoff[..., None, None] / dist) ** (2 * order))
     gain[..., 0, 0] = 1.0
     return gain

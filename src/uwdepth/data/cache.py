@@ -7,7 +7,7 @@ Layout of a cache folder::
     <split>/prior.npy        float16 [N,H,W]  ULAP u of the un-augmented frame
     <split>/scene.npy        int16 [N]        index into manifest["scenes"]
     train/twin.npy           uint8 [N,H,W,3]  in-air twin (when the data has one)
-    air/frames.npy           uint8 [N,H,W,3]  in-air scenes for the shared start alone (the embedded
+    air/frames.npy           uint8 [N,H,W,3]  in-air scenes for the starts alone (the embedded
                                               twin rendered beside data that has none)
     train/homomorphic.npy    uint8 [V,N,H,W,3] pre-filtered copies, cutoffs in the manifest
     val/depth.npy            float32 [N,H,W]  ground truth in metres, 0 = none (when every val frame has

@@ -32,7 +32,7 @@ MASK_SUFFIX = "_background.png"
 FLSEA_MASK_SUFFIX = "_skyMask.png"  # FLSea ships its sky masks beside the images
 IMAGE_EXTENSIONS = (".tiff", ".tif", ".png", ".jpg", ".jpeg")
 SPLITS = ("train", "val", "test")
-AIR_SPLIT = "air"  # in-air scenes for the shared start only (the embedded twin beside other data)
+AIR_SPLIT = "air"  # in-air scenes for the starts only (the embedded twin beside other data)
 
 
 @dataclass(frozen=True)
@@ -265,7 +265,7 @@ class Frame:
 class Scene:
     """A scene: frames in temporal order, its camera, and its in-air twin folder if any. An
     ``air_only`` scene is itself in air (the embedded twin rendered beside other data): it feeds
-    the shared start's in-air phase and no split that rows train or are scored on."""
+    the starts' in-air phase and no split that rows train or are scored on."""
 
     name: str
     root: Path
@@ -324,7 +324,7 @@ DATASET_FILE = "dataset.yaml"
 
 def write_dataset_index(raw_dir: Path, source: str, scenes: dict[str, dict]) -> None:
     """Describe a raw folder. scenes: name -> {path, intrinsics (dict), twin (path|None), depth (bool),
-    and optionally role: air (an in-air scene for the shared start alone)}."""
+    and optionally role: air (an in-air scene for the starts alone)}."""
     text = yaml.safe_dump({"source": source, "scenes": scenes}, sort_keys=False)
     (raw_dir / DATASET_FILE).write_text(text)
 

@@ -64,7 +64,7 @@ def build_synthetic(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True, 
 
 def add_embedded_twin(cfg: SyntheticConfig, raw_dir: Path, progress: bool = True, workers: int = 1) -> None:
     """Render the benchmark's in-air twin scenes (their in-air frames alone) beside the data already
-    in raw_dir, and add them to its index as air-only scenes: the shared start's in-air phase for
+    in raw_dir, and add them to its index as air-only scenes: the starts' in-air phase for
     data that has no twin of its own."""
     specs = synthetic_scene_specs(cfg)
     _render_all(_render_air_files, specs, raw_dir, progress, workers)

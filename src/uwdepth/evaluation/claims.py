@@ -2,19 +2,31 @@
 paper's own effect beside it.
 
 Every claim compares two rows of Table I on one metric. The unit of replication is the training
-run: seed s of both rows shares the in-air start, the batch order and every augmentation draw, so
-the pair (row A seed s, row B seed s) is one paired observation, and the consecutive test frames
-of a scene are not independent of each other. Each seed's difference is the mean over test frames
+run: seed s of both rows trains from in-air start s (itself trained with seed s) with the same batch
+order and augmentation draws, so the pair (row A seed s, row B seed s) is one paired observation
+whose spread over seeds includes the start's own, and the consecutive test frames of a scene are not
+independent of each other. Each seed's difference is the mean over test frames
 of (second row - first row); the 95 % interval is a t interval over those per-seed differences
 with seeds - 1 degrees of freedom.
 
-Four verdicts, in this order:
+Five verdicts, each with the paper's own effect (its Table I change, relative, applied to the
+first row's mean here) as the yardstick of size:
 
-- *reproduced*: the interval excludes 0 on the paper's side;
+- *reproduced*: the interval excludes 0 on the paper's side and holds the paper's effect, or lies
+  beyond it;
+- *reproduced, smaller than the paper's*: it excludes 0 on the paper's side and lies short of the
+  paper's effect;
 - *contradicted*: it excludes 0 on the other side;
-- *smaller than the paper's*: it contains 0 but excludes the paper's own effect (its Table I
-  change, relative, applied to the first row's mean here): an effect that large would have shown;
+- *smaller than the paper's*: it holds 0 but excludes the paper's effect: an effect that large
+  would have shown;
 - *inconclusive*: otherwise.
+
+Before them, claim (0), the precondition: the baseline beats the average-scene map (the training
+split's mean depth map), in AbsRel and in RMSE, with the same interval. It *holds* where the interval
+excludes 0 on the baseline's side, *fails* where it does not (inconclusive included), and is *not
+judged* where there is no interval (one seed) or nothing to judge (no baseline, no ground truth): a
+network that does not beat the layout has not learned depth, and every other verdict of a run where
+claim (0) did not hold carries a caveat saying which of the two it was.
 
 Claims about the background are judged on bg_ratio (mean background disparity over the median
 disparity of pixels with ground truth), not on BGerror: BGerror is a mean disparity and moves
@@ -29,7 +41,12 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-VERDICTS = ("reproduced", "contradicted", "smaller than the paper's", "inconclusive")
+VERDICTS = ("reproduced", "reproduced, smaller than the paper's", "contradicted", "smaller than the paper's",
+            "inconclusive")
+PRECONDITION_VERDICTS = ("holds", "fails", "not judged")
+NOT_LEARNED = "the networks did not beat the layout in this run"
+NOT_SHOWN = "the networks were not shown to beat the layout in this run"
+NOT_JUDGED = "claim (0) was not judged in this run: whether the networks beat the layout is unknown"
 
 # Two-sided 95 % quantiles of Student's t by degrees of freedom (larger df: Cornish-Fisher below).
 T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
@@ -60,6 +77,10 @@ class Claim:
     rows: tuple[str, str]
     direction: int
     paper: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.paper is not None and (self.paper[1] - self.paper[0]) * self.direction < 0:
+            raise ValueError(f"claim ({self.key}) {self.text}: the paper's values go against its direction")
 
     @property
     def paper_effect(self) -> float | None:
@@ -116,13 +137,27 @@ def run_level_interval(per_seed: np.ndarray, level_quantile: float | None = None
 
 
 def verdict(low: float, high: float, direction: int, paper_absolute: float | None = None) -> str:
-    """The four-way verdict of an interval (see the module docstring); paper_absolute: the paper's
-    effect in this metric's units here, or None when the paper gives none."""
+    """The five-way verdict of an interval (see the module docstring); paper_absolute: the paper's
+    effect in this metric's units here, or None when the paper gives none (then no size is judged)."""
     if low > 0 or high < 0:
-        return "reproduced" if (low > 0) == (direction > 0) else "contradicted"
+        if (low > 0) != (direction > 0):
+            return "contradicted"
+        # the interval's end nearer the paper's effect: beyond it, or holding it, counts as full size
+        reach = high if direction > 0 else -low
+        if paper_absolute is None or reach >= abs(paper_absolute):
+            return "reproduced"
+        return "reproduced, smaller than the paper's"
     if paper_absolute is not None and not low <= paper_absolute <= high:
         return "smaller than the paper's"
     return "inconclusive"
+
+
+def precondition_verdict(low: float, high: float, direction: int) -> str:
+    """Claim (0)'s verdict: holds only where the interval excludes 0 on the claimed side; not judged
+    without a bounded interval (one seed)."""
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return "not judged"
+    return "holds" if (high < 0 if direction < 0 else low > 0) else "fails"
 
 
 def _scene(frame_id: str) -> str:
@@ -164,3 +199,34 @@ def evaluate_claims(per_frame: dict[str, pd.DataFrame], claims=CLAIMS) -> list[d
         out.append({"claim": f"({claim.key}) {claim.text}", "metric": claim.metric, "rows": list(claim.rows),
                     "paper_direction": "lower" if claim.direction < 0 else "higher", **result})
     return out
+
+
+# Claim (0): a network that does not beat the mean layout has not learned depth.
+PRECONDITION = (
+    Claim("0", "the baseline beats the average-scene map in AbsRel", "abs_rel", ("average_scene", "baseline"), -1),
+    Claim("0", "the baseline beats the average-scene map in RMSE", "rmse", ("average_scene", "baseline"), -1),
+)
+
+
+def evaluate_precondition(per_frame: dict[str, pd.DataFrame]) -> list[dict]:
+    """Claim (0) on both metrics, verdict holds or fails. per_frame: needs "average_scene" and
+    "baseline"; [] without either (no ground truth, or a run without the baseline)."""
+    results = evaluate_claims(per_frame, PRECONDITION)
+    for result, claim in zip(results, PRECONDITION):
+        low = -math.inf if result["ci_low"] is None else result["ci_low"]
+        high = math.inf if result["ci_high"] is None else result["ci_high"]
+        result["verdict"] = precondition_verdict(low, high, claim.direction)
+    return results
+
+
+def with_precondition(claims: list[dict], precondition: list[dict]) -> list[dict]:
+    """Claim (0) first, then the claims, each with a caveat where claim (0) did not hold on every
+    metric: NOT_LEARNED where it failed with the baseline worse than the layout (its interval beyond 0
+    on the wrong side), NOT_SHOWN where it failed with an interval holding 0, NOT_JUDGED where it
+    could not be judged."""
+    verdicts = {c["verdict"] for c in precondition}
+    worse = any(c["verdict"] == "fails" and c["ci_low"] is not None and c["ci_low"] > 0 for c in precondition)
+    caveat = (NOT_LEARNED if worse else NOT_SHOWN if "fails" in verdicts
+              else NOT_JUDGED if not precondition or "not judged" in verdicts else None)
+    noted = [c if caveat is None else {**c, "caveat": caveat} for c in claims]
+    return [*precondition, *noted]

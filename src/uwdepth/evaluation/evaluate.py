@@ -86,16 +86,44 @@ def resize_to(x: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
                                                  interpolation=cv2.INTER_LINEAR)
 
 
-FRAME_KEYS = (*METRIC_KEYS, "pearson", "bg_error", "bg_ratio")
+FRAME_KEYS = (*METRIC_KEYS, "pearson", "scene_r", "bg_error", "bg_ratio")
+
+
+def beyond_layout_correlation(depth: np.ndarray, gt: np.ndarray, layout_map: np.ndarray, valid: np.ndarray) -> float:
+    """scene_r: what a prediction knows of the scene beyond its mean layout. Per frame, log depth and
+    log ground truth are each fitted by a line in log layout (the average-scene map, the training
+    split's mean depth), and scene_r is the Pearson correlation of what the two fits leave over.
+    1 for the ground truth; 0 for the layout, a constant, or any power of the layout (a squeezed or
+    stretched layout knows nothing more); scale-free, so median scaling does not change it. (The
+    plain correlation of log(pred / layout) with log(gt / layout) would credit a constant with
+    whatever the layout's range differs from the ground truth's.)
+    depth, gt, layout_map: [H,W] > 0 where valid; valid: bool [H,W]."""
+    keep = valid & (depth > 0) & (layout_map > 0)
+    if keep.sum() < 3:
+        return float("nan")
+    log_layout = np.log(layout_map[keep].astype(np.float64))
+    design = np.stack([np.ones_like(log_layout), log_layout], axis=1)
+
+    def beyond(values: np.ndarray) -> np.ndarray:
+        target = np.log(values[keep].astype(np.float64))
+        coef, *_ = np.linalg.lstsq(design, target, rcond=None)
+        return target - design @ coef
+
+    residual = beyond(depth)
+    if residual.std() <= 1e-6:
+        return 0.0  # the layout up to scale and power: nothing beyond it
+    r = pearson(residual, beyond(gt))
+    return r if np.isfinite(r) else 0.0
 
 
 def evaluate_depths(test: list[TestFrame], depths: list[np.ndarray] | None, disps: list[np.ndarray] | None,
-                    min_depth: float, max_depth: float) -> dict:
+                    min_depth: float, max_depth: float, layout_map: np.ndarray | None = None) -> dict:
     """Metrics of predicted depths (any resolution; resized to the ground truth's).
 
     depths: predicted depths, or None to use 1 / disparity resized to the ground truth's size
     (Monodepth2 resizes the disparity, then inverts). disps: scaled disparities for the
-    background measures and for that, or None for predictors without one (priors).
+    background measures and for that, or None for predictors without one (priors). layout_map: the
+    average-scene map [h,w] for scene_r (None: scene_r is NaN).
     Returns {"overall": {...}, "per_scene": {scene: {...}}, "frames": n, "per_frame": [rows]},
     each row holding the frame id, its scene and FRAME_KEYS (NaN where a frame has no background).
     """
@@ -105,6 +133,8 @@ def evaluate_depths(test: list[TestFrame], depths: list[np.ndarray] | None, disp
         row = {"id": frame.id, "scene": frame.scene, **depth_metrics(frame.gt, depth, min_depth, max_depth)}
         valid = (frame.gt > min_depth) & (frame.gt < max_depth)
         row["pearson"] = pearson(depth[valid], frame.gt[valid]) if valid.sum() > 1 else float("nan")
+        row["scene_r"] = (float("nan") if layout_map is None else
+                          beyond_layout_correlation(depth, frame.gt, resize_to(layout_map, frame.gt.shape), valid))
         row["bg_error"] = row["bg_ratio"] = float("nan")
         if disps is not None and frame.background is not None:
             disp = resize_to(disps[k], frame.gt.shape)
@@ -123,12 +153,13 @@ def evaluate_priors(test: list[TestFrame], frames: np.ndarray, train_depth_mean:
     """Non-learned rows: ULAP, MIP, UDCP, a constant depth and (when given) the mean
     training depth map ("average scene"). frames: the test frames, uint8 [N,h,w,3]."""
     rgb = [f.astype(np.float32) / 255.0 for f in frames]
-    results = {name: evaluate_depths(test, [fn(x) for x in rgb], None, min_depth, max_depth)
+    results = {name: evaluate_depths(test, [fn(x) for x in rgb], None, min_depth, max_depth, train_depth_mean)
                for name, fn in priors.PRIORS.items()}
     results["constant"] = evaluate_depths(test, [np.ones(f.shape[:2], np.float32) for f in frames], None,
-                                          min_depth, max_depth)
+                                          min_depth, max_depth, train_depth_mean)
     if train_depth_mean is not None:
-        results["average_scene"] = evaluate_depths(test, [train_depth_mean] * len(test), None, min_depth, max_depth)
+        results["average_scene"] = evaluate_depths(test, [train_depth_mean] * len(test), None, min_depth, max_depth,
+                                                   train_depth_mean)
     return results
 
 

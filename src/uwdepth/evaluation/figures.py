@@ -24,6 +24,7 @@ from uwdepth.data import augment, layout  # noqa: E402
 from uwdepth.data.cache import Cache, SplitCache  # noqa: E402
 from uwdepth.evaluation import frame_gap  # noqa: E402
 from uwdepth.evaluation.evaluate import load_test_frames, resize_to  # noqa: E402
+from uwdepth.evaluation.learning_curve import read_val_curves, smoothed  # noqa: E402
 from uwdepth.method.losses import local_variation_weight  # noqa: E402
 from uwdepth.stats import pearson  # noqa: E402
 
@@ -190,18 +191,22 @@ def smoothness_shares(tables: dict[str, pd.DataFrame]) -> dict[str, float]:
     return {row: float(group["share"].mean()) for row, group in both.groupby(both["run"].str.split("/").str[0])}
 
 
+START_PHASES = ("in_air", "underwater")  # the pretrain stage's phases, each seed's in that order
+
 # The curves reports/curves overlays: table name -> the DVCLive curve it gathers (its column is the
 # curve's last name). The validation pass's AbsRel is logged only where the val split has ground truth.
 CURVE_TERMS = {"loss": "loss", "reprojection": "reprojection", "smoothness": "smoothness",
                "val_abs_rel": "val/abs_rel", "val_loss": "val/loss"}
 
 
-def curve_tables(rows: tuple[str, ...], seeds: tuple[int, ...], curves_root: Path = Path("reports/train")
-                 ) -> dict[str, pd.DataFrame]:
+def curve_tables(rows: tuple[str, ...], seeds: tuple[int, ...], curves_root: Path = Path("reports/train"),
+                 start_seeds: tuple[int, ...] | None = None) -> dict[str, pd.DataFrame]:
     """Every run's DVCLive curve of each term in CURVE_TERMS in one long table per term (step, run,
     value), so that `dvc plots show` overlays the rows and seeds in one plot per term; a term no
-    run logged is an empty table. Runs: the shared start's phases and every row's seeds ("full/s0")."""
-    runs = ["pretrain/in_air", "pretrain/underwater", *(f"{row}/s{seed}" for row in rows for seed in seeds)]
+    run logged is an empty table. Runs: each start's phases ("pretrain/s0/in_air") and every row's seeds ("full/s0")."""
+    runs = [*(f"pretrain/s{seed}/{phase}" for seed in (seeds if start_seeds is None else start_seeds)
+              for phase in START_PHASES),
+            *(f"{row}/s{seed}" for row in rows for seed in seeds)]
     tables = {}
     for name, curve in CURVE_TERMS.items():
         column, parts = curve.rsplit("/", 1)[-1], []
@@ -217,7 +222,8 @@ def curve_tables(rows: tuple[str, ...], seeds: tuple[int, ...], curves_root: Pat
 
 
 def _training_curves(settings: FigureSettings, curves_root: Path, folder: Path) -> str | None:
-    runs = {"pretrain in air": "pretrain/in_air", "pretrain underwater": "pretrain/underwater",
+    runs = {f"start {settings.seed} {phase.replace('_', ' ')}": f"pretrain/s{settings.seed}/{phase}" for phase in START_PHASES}
+    runs = {**runs,
             **{name: f"{name}/s{settings.seed}" for name in settings.rows}}
     curves = {}
     for label, run in runs.items():
@@ -227,8 +233,19 @@ def _training_curves(settings: FigureSettings, curves_root: Path, folder: Path) 
     if not curves:
         return None
     figure_training_curves(curves, folder / "training_curves.png")
-    return (f"Total training loss against step: the shared start's two phases and every row (seed {settings.seed}); "
+    return (f"Total training loss against step: start {settings.seed}'s phases and every row (seed {settings.seed}); "
             "each starts its step count at 0.")
+
+
+def learning_curve_figure(curves_root: Path, choice: dict, folder: Path) -> str:
+    """learning_curve.png from the pilot's curves (reports/pilot/curves) and its choice; the caption."""
+    curves = read_val_curves(curves_root, choice["seeds"])
+    figure_learning_curve(curves, smoothed(curves.mean(axis=1)), choice["steps"], choice["plateau"],
+                          folder / "learning_curve.png")
+    return (f"The learning-curve pilot: the {choice.get('row', 'baseline')} row alone, seeds {choice['seeds']} from "
+            "their own starts, "
+            f"{choice['pilot_steps']} steps at a constant learning rate, val AbsRel every {choice['val_every']} steps. "
+            f"Seed spread {choice['seed_spread']:.4f}; {choice['reason']}.")
 
 
 # ---------------------------------------------------------------- plots
@@ -306,4 +323,22 @@ def figure_training_curves(curves: dict[str, pd.DataFrame], path: Path, column: 
     ax.set_yscale("log")
     ax.legend(fontsize=7, ncol=2)
     ax.set_title("Training loss of every ablation", fontsize=10)
+    save_figure(fig, path)
+
+
+def figure_learning_curve(curves: pd.DataFrame, mean: pd.Series, chosen: int, plateau: int | None,
+                          path: Path) -> None:
+    """The pilot's val AbsRel by step: each seed (curves' columns), their smoothed mean, the steps
+    chosen and, where the curve flattened within the pilot, the plateau."""
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for seed in curves.columns:
+        ax.plot(curves.index, curves[seed], lw=0.8, alpha=0.6, label=f"seed {seed[1:]}")
+    ax.plot(mean.index, mean, lw=2, color="k", label="mean, smoothed over 3 checkpoints")
+    ax.axvline(chosen, color="tab:red", ls="--", lw=1.2, label=f"rows train {chosen} steps")
+    if plateau is not None and plateau != chosen:
+        ax.axvline(plateau, color="tab:grey", ls=":", lw=1.2, label=f"plateau at {plateau}")
+    ax.set_xlabel("step")
+    ax.set_ylabel("val AbsRel")
+    ax.legend(fontsize=7)
+    ax.set_title("Learning-curve pilot: the baseline alone at a constant learning rate", fontsize=10)
     save_figure(fig, path)

@@ -10,11 +10,11 @@ import pandas as pd
 from uwdepth.atomic import to_json
 from uwdepth.evaluation.metrics import METRIC_KEYS
 
-COLUMNS = list(METRIC_KEYS) + ["bg_error", "bg_ratio"]
+COLUMNS = list(METRIC_KEYS) + ["scene_r", "bg_error", "bg_ratio"]
 LOWER_IS_BETTER = {"abs_rel", "sq_rel", "rmse", "rmse_log", "bg_error", "bg_ratio"}
 HEADERS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "rmse_log": "RMSElog", "a1": "d<1.25",
-           "a2": "d<1.25^2", "a3": "d<1.25^3", "bg_error": "BGerror", "bg_ratio": "bg_ratio"}
-HEADLINE = ("abs_rel", "rmse", "bg_error", "bg_ratio")  # what reports/metrics/rows/<row>.json holds
+           "a2": "d<1.25^2", "a3": "d<1.25^3", "scene_r": "scene_r", "bg_error": "BGerror", "bg_ratio": "bg_ratio"}
+HEADLINE = ("abs_rel", "rmse", "scene_r", "bg_error", "bg_ratio")  # what reports/metrics/rows/<row>.json holds
 
 # The paper's Table I (FLSea): AbsRel, SqRel, RMSE, RMSElog, a1, a2, a3, BGerror.
 PAPER_COLUMNS = list(METRIC_KEYS) + ["bg_error"]
@@ -136,9 +136,13 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
     rule = "|" + "---|" * (2 + len(SWITCHES) + len(COLUMNS))
     spread = " +- sample std (ddof 1) over seeds" if n_seeds > 1 else " (one seed: no spread)"
     lines = ["## This run", "", f"Test split of this data; mean over {n_seeds} seed(s){spread}. Best "
-             "self-supervised mean per column in bold. bg_ratio is the scale-free background measure: mean background disparity over "
-             "the median disparity of the pixels with ground truth (lower: open water predicted farther). "
-             "start: the shared start every row trains from (pretrain, one run).", "",
+             "self-supervised mean per column in bold. scene_r: what a prediction knows beyond the mean layout, "
+             "per frame the Pearson correlation of log pred and log gt once each is fitted by a line in log layout, "
+             "layout = the average-scene map (0 for the layout, a constant or any power of the layout; 1 for the "
+             "ground truth). bg_ratio is the scale-free background measure: "
+             "mean background disparity over the median disparity of the pixels with ground truth (lower: open water "
+             "predicted farther). start: the rows' starts (pretrain, one per seed; seed s of every row trains from "
+             "start s).", "",
              head, rule]
     for _, r in frame.iterrows():
         cells = [r["method"], *(r[name] for name in SWITCHES), _fmt(r["alpha"], 2)]
@@ -174,16 +178,20 @@ def _signed(value, digits: int = 4) -> str:
 
 def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
     """The verdict table: each claim's rows, the paper's effect, the measured difference with its
-    run-level interval and the smallest effect the run could detect, per-scene differences, verdict."""
+    run-level interval and the smallest effect the run could detect, per-scene differences, verdict
+    (and the note of a run whose networks did not beat the layout)."""
     lines = ["## The paper's claims, measured", "",
              "Difference = second row minus first: per seed, the mean over test frames; then the mean over seeds. "
              "95 % interval: a t interval over the seeds (the training run is the unit; test frames of a scene "
              "are consecutive and not independent). Detectable = the interval's half-width: the smallest observed "
              "difference that would have excluded 0 (a true effect of that size shows about half the time). Paper = "
              "its Table I change relative to the first row, and that change applied to this run's first row; for the "
-             "bg_ratio claims the paper's BGerror change, the only background figure it gives. *reproduced*: the interval excludes 0 on the paper's side; "
-             "*contradicted*: on the other side; *smaller than the paper's*: it contains 0 but not the paper's "
-             "effect; *inconclusive*: otherwise. Background claims are judged on bg_ratio: BGerror, a mean "
+             "bg_ratio claims the paper's BGerror change, the only background figure it gives. *reproduced*: the interval "
+             "excludes 0 on the paper's side and holds the paper's effect or lies beyond it; *reproduced, smaller than "
+             "the paper's*: it excludes 0 on the paper's side and lies short of the paper's effect; *contradicted*: it "
+             "excludes 0 on the other side; *smaller than the paper's*: it contains 0 but not the paper's "
+             "effect; *inconclusive*: otherwise. Claim (0) *holds* where its interval excludes 0 on the baseline's "
+             "side, *fails* where it does not and is *not judged* without an interval. Background claims are judged on bg_ratio: BGerror, a mean "
              "disparity, moves with a network's arbitrary global scale, so it stays in the tables but decides "
              "no verdict.", "",
              "| claim | rows | paper | difference | 95 % interval | detectable | per scene | verdict |",
@@ -195,8 +203,9 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
         delta = ("" if c["delta_mean"] is None else
                  f"{c['delta_mean']:+.4f}" + (f" ({100 * c['delta_relative']:+.1f} %)" if c.get("delta_relative") else ""))
         scenes = ", ".join(f"{_signed(v, 3)}" for v in c.get("per_scene", {}).values())
+        verdict = f"**{c['verdict']}**" + (f" ({c['caveat']})" if c.get("caveat") else "")
         lines.append(f"| {c['claim']} | {c['rows'][1]} vs {c['rows'][0]} | {paper} | {delta} | {interval} | "
-                     f"{_signed(c.get('detectable_effect')).lstrip('+')} | {scenes} | **{c['verdict']}** |")
+                     f"{_signed(c.get('detectable_effect')).lstrip('+')} | {scenes} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 
@@ -218,13 +227,37 @@ def smoothness_markdown(shares: dict[str, float], lvw_rows: set[str], controls: 
     return "\n".join(lines) + "\n"
 
 
+def precondition_markdown(claims: list[dict]) -> str:
+    """The report's first lines: does the baseline beat the average-scene map (claim (0))?"""
+    first = [c for c in claims if c["claim"].startswith("(0)")]
+    if not first:
+        return "Claim (0) was not judged: this run has no baseline row or no ground truth for the average-scene map.\n"
+    lines = []
+    for c in first:
+        interval = "no interval" if c["ci_low"] is None else f"[{c['ci_low']:+.4f}, {c['ci_high']:+.4f}]"
+        lines.append(f"- {c['claim']}: **{c['verdict']}**, difference {_signed(c['delta_mean'])} {interval}.")
+    verdicts = {c["verdict"] for c in first}
+    if verdicts == {"holds"}:
+        lines.append("- The networks learned more than the layout: the claims below are evidence about the method.")
+    elif any(c["verdict"] == "fails" and c["ci_low"] is not None and c["ci_low"] > 0 for c in first):
+        lines.append("- **The networks did not beat the layout in this run**: every verdict below describes networks "
+                     "that have not learned depth, and says so.")
+    elif "fails" in verdicts:
+        lines.append("- **Not shown**: the interval holds 0, so this run does not show that the networks learned more "
+                     "than the layout; every verdict below says so.")
+    else:
+        lines.append("- **Not judged** (one seed gives no interval): every verdict below says so.")
+    return "\n".join(lines) + "\n"
+
+
 def ablation_document(frame: pd.DataFrame, n_seeds: int, claims: list[dict], checks: list[dict],
-                      captions: dict[str, str], uwnet_skipped: str | None) -> str:
-    """reports/ablation.md: both tables, the claims and every figure with its caption.
-    uwnet_skipped: why the UW-Net row was not trained (None when it was)."""
+                      captions: dict[str, str], uwnet_skipped: str | None, steps_text: str = "") -> str:
+    """reports/ablation.md: claim (0) first, how the steps were chosen, both tables, the claims and
+    every figure with its caption. uwnet_skipped: why the UW-Net row was not trained (None when it was)."""
     note = ("" if uwnet_skipped is None else f"The UW-Net row was not trained in this run ({uwnet_skipped}; "
             "`dvc exp run -S uwnet.enabled=true` trains it).\n")
-    text = ["# Ablation (the paper's Table I on this data)", "", ablation_markdown(frame, n_seeds), note,
+    text = ["# Ablation (the paper's Table I on this data)", "", "## First: does the baseline beat the average-scene map?",
+            "", precondition_markdown(claims), steps_text, "", ablation_markdown(frame, n_seeds), note,
             claims_markdown(claims, checks), "## Figures", ""]
     text += [f"![{name}](figures/{name}.png)\n\n{caption}\n" for name, caption in captions.items()]
     return "\n".join(text)

@@ -26,7 +26,9 @@ import torch
 from uwdepth.atomic import atomic_write_text, stage_outputs
 from uwdepth.checksum import sha256_of
 from uwdepth.data.cache import Cache
+from uwdepth.errors import ConfigError
 from uwdepth.method.train import RunConfig, train
+from uwdepth.models.checkpoint import start_folder
 from uwdepth.visualize import preview_strip
 
 PREVIEWS = 4  # depth previews logged per run
@@ -164,26 +166,35 @@ def _train_job(job: tuple) -> dict:
                         watch, val_metrics)
 
 
+def train_side_by_side(jobs: list[tuple], workers: int = 1, threads: int | None = None) -> list[dict]:
+    """Run train_logged's argument tuples (see _train_job), `workers` at a time with `threads` each;
+    their summaries in order."""
+    if workers > 1:
+        context = multiprocessing.get_context("spawn")  # no forked copies of the parent's torch threads
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=torch.set_num_threads,
+                                 initargs=(threads or 1,)) as pool:
+            return list(pool.map(_train_job, jobs))
+    return [_train_job(job) for job in jobs]
+
+
 def train_ablation(name: str, runs: list[RunConfig], cache: Cache, models_dir: Path, checkpoints_dir: Path,
-                   live_dir: Path, summary_path: Path, init_from: Path | None, extra: dict | None = None,
-                   workers: int = 1, threads: int | None = None, watch_dir: Path | None = None,
+                   live_dir: Path, summary_path: Path, starts: dict[int, Path | None] | None = None,
+                   extra: dict | None = None, workers: int = 1, threads: int | None = None,
+                   watch_dir: Path | None = None,
                    val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None) -> dict:
-    """Train one ablation for every seed, `workers` runs at a time with `threads` each. Publishes,
-    all at once when every seed is done: weights to models_dir/s<seed>, curves to live_dir/s<seed>,
-    the summary (plus ``extra``) to summary_path. While they train, the curves are mirrored to
-    watch_dir/s<seed>, which is removed once the stage has published."""
+    """Train one ablation for every seed, `workers` runs at a time with `threads` each; seed s starts
+    from starts[s] (missing or None: random weights). Publishes, all at once when every seed is done:
+    weights to models_dir/s<seed>, curves to live_dir/s<seed>, the summary (plus ``extra``) to
+    summary_path. While they train, the curves are mirrored to watch_dir/s<seed>, which is removed
+    once the stage has published."""
+    starts = starts or {}
     with stage_outputs() as out:
         models, curves = out.dir(models_dir), out.dir(live_dir)
         jobs = [(run, cache.root, models / f"s{run.seed}", checkpoints_dir / f"s{run.seed}", curves / f"s{run.seed}",
-                 init_from, k == 0, None if watch_dir is None else Path(watch_dir) / f"s{run.seed}", val_metrics)
+                 starts.get(run.seed), k == 0, None if watch_dir is None else Path(watch_dir) / f"s{run.seed}",
+                 val_metrics)
                 for k, run in enumerate(runs)]
-        if workers > 1:
-            context = multiprocessing.get_context("spawn")  # no forked copies of the parent's torch threads
-            with ProcessPoolExecutor(workers, mp_context=context, initializer=torch.set_num_threads,
-                                     initargs=(threads or 1,)) as pool:
-                results = list(pool.map(_train_job, jobs))
-        else:
-            results = [_train_job(job) for job in jobs]
+        results = train_side_by_side(jobs, workers, threads)
         summary = {"ablation": name, **(extra or {}), "workers": workers, "threads_per_worker": threads,
                    "runs": {f"s{run.seed}": result for run, result in zip(runs, results)}}
         out.write_json(summary_path, summary)
@@ -201,19 +212,26 @@ def remove_watch(folder: Path) -> None:
         pass  # another stage is still training, or it was never made
 
 
-def pretrained_init(folder: Path) -> Path | None:
-    """The pretrain stage's weights, or None when it passed nothing on (random start)."""
-    info = folder / "INFO.json"
-    if not info.exists():
+def pretrained_init(folder: Path, seed: int) -> Path | None:
+    """The pretrain stage's start for seed, or None when it passed nothing on (random start, on
+    purpose). A pretrain folder with weights but none for this seed is refused: the seed would
+    otherwise train from random weights without a word."""
+    info = Path(folder) / "INFO.json"
+    if not info.exists() or not json.loads(info.read_text()).get("weights"):
         return None
-    return folder if json.loads(info.read_text()).get("weights") else None
+    start = start_folder(folder, seed)
+    if not start.is_dir():
+        raise ConfigError(f"{folder}: no start for seed {seed} (it has {sorted(p.name for p in Path(folder).glob('s*'))}); "
+                          "add the seed to pretrain.seeds and re-run the pretrain stage")
+    return start
 
 
-def describe_start(folder: Path) -> dict:
-    """Which start a row trained from, for its summary: the pretrain folder, what it was trained
-    from (its INFO.json) and the SHA-256 of each weight file, or a random initialisation."""
-    start = pretrained_init(folder)
+def describe_start(folder: Path, seed: int) -> dict:
+    """Which start seed's run trained from, for its row's summary: the start's folder, what it was
+    trained from (the pretrain folder's INFO.json) and the SHA-256 of each weight file, or a random
+    initialisation."""
+    start = pretrained_init(folder, seed)
     if start is None:
         return {"from": "random initialisation"}
-    return {"folder": str(folder), "from": json.loads((folder / "INFO.json").read_text()).get("from"),
-            "sha256": {path.name: sha256_of(path) for path in sorted(folder.glob("*.pth"))}}
+    return {"folder": str(start), "from": json.loads((Path(folder) / "INFO.json").read_text()).get("from"),
+            "sha256": {path.name: sha256_of(path) for path in sorted(start.glob("*.pth"))}}

@@ -91,7 +91,7 @@ STREAM_FLIP, STREAM_JITTER, STREAM_HOMOMORPHIC = 2, 3, 4
 
 class Batcher:
     """Assembles training batches from a cache split, deterministically per step. in_air: the split's
-    frames are in air (the shared start's first phase), which the homomorphic filter never touches.
+    frames are in air (the starts' first phase), which the homomorphic filter never touches.
 
     A batch is a dict of tensors: ``inputs`` [B,F,3,H,W] (what the networks see,
     possibly homomorphic-filtered), ``targets`` [B,F,3,H,W] (what the loss compares),

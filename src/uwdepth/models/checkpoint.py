@@ -33,6 +33,11 @@ MONODEPTH2_KEYS = ("encoder.conv1.weight", "decoder.0.conv.conv.weight")
 DIFFNET_KEYS = ("conv1.weight", "convs.72.conv_se.weight")
 
 
+def start_folder(folder: Path, seed: int) -> Path:
+    """Where the pretrain stage keeps seed's start, and a row its seed's weights: <folder>/s<seed>."""
+    return Path(folder) / f"s{seed}"
+
+
 def atomic_torch_save(obj, path: Path) -> None:
     """torch.save through a staging sibling and a rename: a kill never leaves half a file."""
     atomic_write_with(path, lambda tmp: torch.save(obj, tmp))

@@ -7,7 +7,6 @@ import contextlib
 import hashlib
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -21,6 +20,7 @@ import torch
 
 from uwdepth.config import AugmentConfig, CorrConfig, LossConfig, LvwConfig, ModelConfig, SyntheticConfig
 from uwdepth.data import augment
+from uwdepth.machine import describe_machine
 from uwdepth.memory import GLIBC_ENVIRONMENT
 from uwdepth.method import train as training
 from uwdepth.method.lanes import NetworkLanes, backward_networks, forward_networks, lanes_for
@@ -322,16 +322,7 @@ def bench_inference(model: ModelConfig, height: int, width: int, rounds: int, wo
 
 
 def machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    info = {"cores": os.cpu_count(), "cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads()}
-    if torch.cuda.is_available():
-        info["gpu"] = torch.cuda.get_device_name(0)
-    return info
+    return describe_machine()
 
 
 STEP_PROBE = Path(__file__).with_name("step_probe.py")

@@ -1,0 +1,229 @@
+"""Quality parity with the original code (`make parity`): the baseline recipe trained by Monodepth2's
+own ``Trainer.process_batch`` and by uwdepth's trainer, on the same batches, from the same initial
+weights, for the same steps, then scored by the same evaluation as the pipeline's evaluate stage.
+
+Both sides train Monodepth2's full-width ResNet-18 depth and separate pose networks (the only width
+Monodepth2 builds) with its loss: 0.85 SSIM + 0.15 L1, edge-aware smoothness 1e-3, no automasking
+(the baseline row's setting here), Adam at a constant learning rate. Monodepth2 runs as it is: its
+warp normalises pixel coordinates by (W - 1), as for align_corners=True, but calls grid_sample
+without the flag, which torch >= 1.3 reads as False, so it samples up to half a pixel off; on one
+batch that alone makes its loss differ from uwdepth's (tests/test_parity.py), and the comparison
+includes it. Per seed s: both start from the
+same random weights drawn with seed s and read batch k of seed s at step k, with its flips and colour
+jitter. The difference (uwdepth - Monodepth2) in AbsRel and scene_r comes with a 95 % t interval over
+the seeds, the training run being the unit. Needs the pipeline's data/cache, data/raw and data/splits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from uwdepth.atomic import atomic_write_text, to_json
+from uwdepth.config import AugmentConfig, LossConfig, ModelConfig
+from uwdepth.data import layout
+from uwdepth.data.cache import Cache
+from uwdepth.errors import UwdepthError, run_cli
+from uwdepth.evaluation import evaluate
+from uwdepth.evaluation.claims import run_level_interval
+from uwdepth.machine import describe_machine
+from uwdepth.method.train import Batcher, RunConfig, train
+from uwdepth.models import checkpoint as ckpt
+from uwdepth.models.build import build_networks, model_info
+from uwdepth.tools.bench.monodepth2 import monodepth2_imports
+
+FULL_WIDTH = ModelConfig(width=1.0, pose_width=1.0)
+SCALES = (0, 1, 2, 3)
+
+
+def baseline_run(seed: int, steps: int, batch_size: int, lr: float) -> RunConfig:
+    """The baseline recipe at full width: alpha 0.15, no automasking, the default augmentation."""
+    return RunConfig(model=FULL_WIDTH, loss=LossConfig(alpha=0.15, automask=False), augment=AugmentConfig(),
+                     steps=steps, batch_size=batch_size, lr=lr, lr_step=steps, seed=seed, checkpoint_every=steps,
+                     log_every=max(1, steps // 10), device="cpu", validate=False, keep="last")
+
+
+def initial_weights(run: RunConfig, cache: Cache, folder: Path) -> Path:
+    """The random start both sides train from, drawn with the run's seed, in Monodepth2's files."""
+    torch.manual_seed(run.seed)
+    nets = build_networks(run.model)
+    ckpt.save_weights(folder, nets.depth, nets.pose, model_info(run.model, cache.height, cache.width))
+    return folder
+
+
+def _load_into(module: nn.Module, path: Path) -> None:
+    """A Monodepth2-format state dict into Monodepth2's own module; only torchvision's unused
+    classifier may be left as it is."""
+    state = {k: v for k, v in torch.load(path, map_location="cpu").items() if k not in ckpt.EXTRA_KEYS}
+    missing, unexpected = module.load_state_dict(state, strict=False)
+    if unexpected or set(missing) - set(ckpt.CLASSIFIER_KEYS):
+        raise UwdepthError(f"{path}: does not load into Monodepth2's network (missing {missing[:3]}, "
+                           f"unexpected {unexpected[:3]})")
+
+
+def monodepth2_trainer(trainer_module, run: RunConfig, height: int, width: int, init: Path):
+    """Monodepth2's Trainer, assembled without its __init__ (which opens KITTI), with the options of a
+    monocular separate_resnet run and the baseline's loss, its networks loaded from init."""
+    import layers
+    import networks
+
+    opt = argparse.Namespace(scales=list(SCALES), frame_ids=list(run.frame_ids), height=height, width=width,
+                             batch_size=run.batch_size, min_depth=run.model.min_depth, max_depth=run.model.max_depth,
+                             pose_model_type="separate_resnet", pose_model_input="pairs", v1_multiscale=False,
+                             disable_automasking=not run.loss.automask, avg_reprojection=False, predictive_mask=False,
+                             no_ssim=False, disparity_smoothness=run.loss.smoothness, use_stereo=False)
+    t = trainer_module.Trainer.__new__(trainer_module.Trainer)
+    t.opt, t.device = opt, torch.device("cpu")
+    t.num_scales, t.num_input_frames, t.num_pose_frames, t.use_pose_net = len(SCALES), len(run.frame_ids), 2, True
+    encoder = networks.ResnetEncoder(18, False)
+    pose_encoder = networks.ResnetEncoder(18, False, num_input_images=2)
+    t.models = {"encoder": encoder, "depth": networks.DepthDecoder(encoder.num_ch_enc, opt.scales),
+                "pose_encoder": pose_encoder,
+                "pose": networks.PoseDecoder(pose_encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2)}
+    for name, module in t.models.items():
+        _load_into(module, init / f"{name}.pth")
+        module.train()
+    t.ssim = layers.SSIM()
+    t.backproject_depth = {0: layers.BackprojectDepth(run.batch_size, height, width)}
+    t.project_3d = {0: layers.Project3D(run.batch_size, height, width)}
+    return t
+
+
+def monodepth2_inputs(batch: dict, frame_ids: tuple[int, ...]) -> dict:
+    """One uwdepth batch (inputs/targets [B,F,3,H,W], K, inv_K) as Monodepth2's inputs dict."""
+    inputs = {("K", 0): batch["K"], ("inv_K", 0): batch["inv_K"]}
+    h, w = batch["targets"].shape[-2:]
+    for j, fid in enumerate(frame_ids):
+        inputs[("color_aug", fid, 0)] = batch["inputs"][:, j]
+        for s in SCALES:
+            target = batch["targets"][:, j]
+            inputs[("color", fid, s)] = target if s == 0 else nn.functional.interpolate(
+                target, (h // 2**s, w // 2**s), mode="area")
+    return inputs
+
+
+def train_monodepth2(trainer_module, run: RunConfig, cache: Cache, init: Path, out: Path) -> dict:
+    """Monodepth2's process_batch + backward + Adam for run.steps on uwdepth's batches; the weights are
+    saved as a uwdepth model folder (the same files), so that both sides are evaluated alike."""
+    t = monodepth2_trainer(trainer_module, run, cache.height, cache.width, init)
+    params = [p for m in t.models.values() for p in m.parameters()]
+    optimizer = torch.optim.Adam(params, lr=run.lr)
+    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
+                      run.augment)
+    cuda = torch.Tensor.cuda
+    start = time.perf_counter()
+    try:
+        torch.Tensor.cuda = lambda self, *a, **k: self  # compute_losses moves its tie-break noise with .cuda()
+        for step in range(run.steps):
+            _, losses = t.process_batch(monodepth2_inputs(batcher.batch(step, run.batch_size, run.seed), run.frame_ids))
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            optimizer.step()
+    finally:
+        torch.Tensor.cuda = cuda
+    seconds = time.perf_counter() - start
+    nets = build_networks(run.model)
+    state = {"encoder.pth": t.models["encoder"], "depth.pth": t.models["depth"],
+             "pose_encoder.pth": t.models["pose_encoder"], "pose.pth": t.models["pose"]}
+    out.mkdir(parents=True, exist_ok=True)
+    for name, module in state.items():
+        torch.save({k: v for k, v in module.state_dict().items() if k not in ckpt.CLASSIFIER_KEYS}, out / name)
+    ckpt.load_weights(out, nets.depth, nets.pose)
+    ckpt.save_weights(out, nets.depth, nets.pose, model_info(run.model, cache.height, cache.width))
+    return {"seconds": seconds, "frames_per_s": run.steps * run.batch_size / seconds, "final_loss": float(losses["loss"])}
+
+
+def score(folder: Path, cache: Cache, raw: Path, splits: Path) -> dict:
+    """The evaluate stage's metrics of one model folder on the test split (scene_r included)."""
+    _, scenes = layout.load_dataset(raw)
+    split = cache.split("test")
+    test = evaluate.load_test_frames(scenes, split.ids, [])
+    layout_map = evaluate.mean_training_depth(scenes, layout.read_split(splits, "train"), test[0].gt.shape)
+    net, info = ckpt.load_depth_model(folder)
+    disps = evaluate.predict_disparity(net, np.asarray(split.frames), info["min_depth"], info["max_depth"])
+    return evaluate.evaluate_depths(test, None, list(disps), 1e-3, 80.0, layout_map)["overall"]
+
+
+def parity(seeds: list[int], steps: int, batch_size: int, lr: float, work: Path, data: Path = Path("data")) -> dict:
+    """Both sides for every seed; per-seed metrics and the differences' intervals."""
+    cache = Cache(data / "cache")
+    per_seed = {}
+    with monodepth2_imports() as trainer_module:
+        for seed in seeds:
+            shutil.rmtree(work / f"s{seed}", ignore_errors=True)  # every run trains anew: no checkpoint to resume
+            run = baseline_run(seed, steps, batch_size, lr)
+            init = initial_weights(run, cache, work / f"s{seed}" / "init")
+            theirs = train_monodepth2(trainer_module, run, cache, init, work / f"s{seed}" / "monodepth2")
+            start = time.perf_counter()
+            ours = train(run, cache, work / f"s{seed}" / "uwdepth", work / f"s{seed}" / "checkpoint", init, progress=False)
+            ours_seconds = time.perf_counter() - start
+            per_seed[f"s{seed}"] = {
+                "monodepth2": {**theirs, **score(work / f"s{seed}" / "monodepth2", cache, data / "raw", data / "splits")},
+                "uwdepth": {"seconds": ours_seconds, "frames_per_s": ours["frames_per_s"],
+                            **score(work / f"s{seed}" / "uwdepth", cache, data / "raw", data / "splits")}}
+    differences = {}
+    for metric in ("abs_rel", "rmse", "a1", "scene_r"):
+        d = np.array([r["uwdepth"][metric] - r["monodepth2"][metric] for r in per_seed.values()])
+        low, high = run_level_interval(d)
+        differences[metric] = {"mean": float(d.mean()), "ci_low": low if np.isfinite(low) else None,
+                               "ci_high": high if np.isfinite(high) else None, "per_seed": d.tolist()}
+    return {"steps": steps, "batch_size": batch_size, "lr": lr, "size": [cache.width, cache.height],
+            "model": dataclasses.asdict(FULL_WIDTH), "threads": torch.get_num_threads(), "seeds": per_seed,
+            "difference_uwdepth_minus_monodepth2": differences}
+
+
+def markdown(result: dict, cpu: str) -> str:
+    """reports/parity.md: per seed both sides' metrics and time, then the differences."""
+    lines = ["# Quality parity with Monodepth2's own training step", "",
+             f"The baseline recipe (alpha 0.15, no automasking) at full width, {result['size'][0]}x{result['size'][1]}, "
+             f"batch {result['batch_size']}, {result['steps']} steps at a constant {result['lr']:g}, from the same random "
+             f"weights and on the same batches per seed; {result['threads']} threads; {cpu}. Generated by `make parity`. "
+             "Monodepth2 runs as it is, with its half-pixel grid_sample offset under torch >= 1.3 (see "
+             "uwdepth.tools.parity).", "",
+             "| seed | side | AbsRel | RMSE | d<1.25 | scene_r | frames/s | minutes |", "|---|---|---|---|---|---|---|---|"]
+    for seed, sides in result["seeds"].items():
+        for side, r in sides.items():
+            lines.append(f"| {seed} | {side} | {r['abs_rel']:.4f} | {r['rmse']:.3f} | {r['a1']:.3f} | {r['scene_r']:.3f} | "
+                         f"{r['frames_per_s']:.1f} | {r['seconds'] / 60:.1f} |")
+    lines += ["", "uwdepth minus Monodepth2, mean over seeds with a 95 % t interval over seeds:", "",
+              "| metric | difference | 95 % interval |", "|---|---|---|"]
+    for metric, d in result["difference_uwdepth_minus_monodepth2"].items():
+        interval = "(one seed: none)" if d["ci_low"] is None else f"[{d['ci_low']:+.4f}, {d['ci_high']:+.4f}]"
+        lines.append(f"| {metric} | {d['mean']:+.4f} | {interval} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=2e-4)
+    parser.add_argument("--work", type=Path, default=Path("data/parity"))
+    parser.add_argument("--out", type=Path, default=Path("reports"))
+    args = parser.parse_args(argv)
+    if not (Path("data") / "cache").is_dir():
+        raise UwdepthError("data/cache: missing; run `dvc repro preprocess` first")
+    try:
+        result = parity(args.seeds, args.steps, args.batch_size, args.lr, args.work)
+    except ImportError as err:
+        raise UwdepthError(f"the monodepth2 package is not installed ({err}); `pip install -e '.[test]'`") from None
+    machine = describe_machine()
+    atomic_write_text(args.out / "parity.json", to_json({**result, "machine": machine}))
+    atomic_write_text(args.out / "parity.md", markdown(result, f"{machine['cpu']}, {machine['cores']} cores, "
+                                                               f"torch {machine['torch']}"))
+    d = result["difference_uwdepth_minus_monodepth2"]["abs_rel"]
+    print(f"parity: AbsRel uwdepth - Monodepth2 {d['mean']:+.4f} over {len(args.seeds)} seed(s) -> {args.out}/parity.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))

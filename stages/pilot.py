@@ -1,0 +1,77 @@
+"""The learning-curve pilot (`make pilot`, outside `dvc repro`): pilot.row alone from starts
+pilot.seeds, pilot.steps at a constant learning rate, validated every pilot.val_every steps. It
+writes the val curves and the steps its rule chooses (uwdepth.evaluation.learning_curve) to
+reports/pilot/; the rows' train.steps are set from it by hand, before any verdict is read, and the
+report draws the curve (learning_curve.png). Needs `dvc repro pretrain` first."""
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from uwdepth.atomic import atomic_write_text, to_json
+from uwdepth.config import load_params, resolution_scale
+from uwdepth.data.cache import Cache
+from uwdepth.device import select_device
+from uwdepth.errors import ConfigError, run_cli
+from uwdepth.evaluation.learning_curve import choose_steps, pilot_setting, read_val_curves
+from uwdepth.evaluation.metrics import depth_metrics
+from uwdepth.machine import describe_machine
+from uwdepth.method.runs import plan_workers, pretrained_init, train_ablation
+from uwdepth.method.train import RunConfig
+
+START, REPORTS = Path("data/models/pretrain"), Path("reports/pilot")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--choose-only", action="store_true",
+                        help="apply the rule to the curves already in reports/pilot (after changing pilot.max_steps)")
+    args = parser.parse_args(argv)
+    params = load_params()
+    cfg = params.pilot
+    if len(cfg.seeds) < 2:
+        raise ConfigError(f"params.yaml: pilot.seeds needs two seeds or more for the seed spread, got {cfg.seeds}")
+    if args.choose_only:
+        return write_choice(params)
+    loss, augment = params.ablation(cfg.row)
+    missing = [s for s in cfg.seeds if pretrained_init(START, s) is None]
+    if missing:
+        raise ConfigError(f"pilot.seeds {missing}: no start in {START} (run `dvc repro pretrain` with them in "
+                          "pretrain.seeds)")
+    cache = Cache("data/cache")
+    if not cache.has("val"):
+        raise ConfigError("data.val_frames: the pilot reads the val split's AbsRel, and this data has none")
+    scale = resolution_scale(params.preprocess.reference_width, cache.width)
+    runs = [dataclasses.replace(RunConfig.from_config(params.train, params.model, loss, augment, seed, steps=cfg.steps,
+                                                      scale=scale, lr_step=cfg.steps),  # constant: no drop in the run
+                                checkpoint_every=cfg.val_every, validate=True, keep="last")
+            for seed in cfg.seeds]
+    workers, threads = plan_workers(len(runs), cuda=select_device(params.train.device).type == "cuda")
+    summary = train_ablation("pilot", runs, cache, Path("data/pilot"), Path("data/checkpoints/pilot"),
+                             REPORTS / "curves", REPORTS / "train.json", {s: pretrained_init(START, s) for s in cfg.seeds},
+                             extra={"row": cfg.row, "constant_lr": params.train.lr}, workers=workers,
+                             threads=threads, val_metrics=depth_metrics)
+    fps = [r["frames_per_s"] for r in summary["runs"].values()]
+    print(f"pilot: {cfg.row}, {len(runs)} seed(s), {cfg.steps} steps at {fps} frames/s")
+    return write_choice(params)
+
+
+def write_choice(params) -> int:
+    """Apply the rule to the pilot's curves: reports/pilot/choice.json, with the setting it holds for
+    (so that a report of other data or networks does not read it as theirs)."""
+    cfg = params.pilot
+    choice = choose_steps(read_val_curves(REPORTS / "curves", cfg.seeds), cfg.max_steps)
+    threads = json.loads((REPORTS / "train.json").read_text())["threads_per_worker"]  # each seed's, not this process's
+    atomic_write_text(REPORTS / "choice.json", to_json({**dataclasses.asdict(choice), "reason": choice.reason,
+                                                        "row": cfg.row, "seeds": cfg.seeds, "pilot_steps": cfg.steps,
+                                                        "val_every": cfg.val_every,
+                                                        "setting": pilot_setting(params),
+                                                        "machine": {**describe_machine(), "threads": threads}}))
+    print(f"pilot: {choice.reason}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))
