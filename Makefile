@@ -54,9 +54,10 @@ pilot: setup
 # Quality parity with Monodepth2's own training step (reports/parity.md): the baseline recipe at full
 # width, both codes from the same weights on the same batches; PARITY_STEPS per seed (README: quality parity).
 PARITY_STEPS ?= 600
+PARITY_SEEDS ?= 0 1
 parity: $(VENV)/.installed-test
 	$(BIN)/dvc repro preprocess
-	$(BIN)/python -m uwdepth.tools.parity --steps $(PARITY_STEPS)
+	$(BIN)/python -m uwdepth.tools.parity --steps $(PARITY_STEPS) --seeds $(PARITY_SEEDS)
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uwdepth.tools.bench --out reports
