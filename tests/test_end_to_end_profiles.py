@@ -61,7 +61,7 @@ def test_profile_runs_from_its_readme_command(tmp_path, flsea_root, label):
     data = json.loads((work / "reports" / "data.json").read_text())
     if label == "(a)":
         assert params["data"]["source"] == "flsea" and params["model"]["encoder"] == "hrnet18"
-        start = json.loads((work / "reports" / "train" / "full.json").read_text())["start"]
+        start = json.loads((work / "reports" / "train" / "full.json").read_text())["start"]["s0"]  # seed 0's own start
         assert start["from"].startswith(paths["/weights/diffnet_640x192"])  # then its underwater phase
         assert json.loads((work / "reports" / "metrics" / "rows" / "full.json").read_text())["abs_rel"] > 0
     else:
