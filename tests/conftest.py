@@ -1,4 +1,5 @@
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -70,7 +71,12 @@ def merge(base: dict, override: dict) -> dict:
     return base
 
 
-def run_cmd(args, cwd, timeout=900, check=True, env_extra=None):
+# How Python prints a warning: "<file>:<line>: <Category>Warning: <message>".
+PYTHON_WARNING = re.compile(r"^\S+:\d+: \w*Warning: .*$", re.M)
+
+
+def run_cmd(args, cwd, timeout=900, check=True, env_extra=None, stderr=False):
+    """Run a command with the project's environment; its stdout (with stderr after it if asked)."""
     import subprocess
     import sys
 
@@ -79,7 +85,7 @@ def run_cmd(args, cwd, timeout=900, check=True, env_extra=None):
     result = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
     if check:
         assert result.returncode == 0, f"{args}: {result.stdout[-3000:]}\n{result.stderr[-3000:]}"
-    return result.stdout
+    return result.stdout + result.stderr if stderr else result.stdout
 
 
 def make_project(root: Path, overrides: dict | None = None, profiles: bool = False) -> tuple[Path, dict]:

@@ -2,12 +2,14 @@
 
 import csv
 import json
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from conftest import write_flsea_scene
+from conftest import PYTHON_WARNING, run_cmd, write_flsea_scene
 from uwdepth.config import AugmentConfig, LossConfig, ModelConfig
 from uwdepth.data import layout
 from uwdepth.data.cache import Cache
@@ -142,6 +144,22 @@ def test_export_round_trip_and_onnx_predict(model_dir, tmp_path):
               "--engine", "onnx", "--onnx", str(out / "depth.onnx")])
     a, b = (np.load(tmp_path / e / "npy" / "f000.npy") for e in ("torch", "onnx"))
     assert np.allclose(a, b, rtol=1e-3)
+
+
+def test_export_and_predict_of_a_published_folder_print_no_python_warning(model_dir, tmp_path):
+    command = str(Path(sys.executable).parent / "uwdepth")
+    log = run_cmd([command, "export", "--model", str(model_dir), "--out", str(tmp_path / "export")], tmp_path, stderr=True)
+    log += run_cmd([command, "predict", str(_frames_folder(tmp_path, n=1)), "--model", str(model_dir),
+                    "--out", str(tmp_path / "depth")], tmp_path, stderr=True)
+    assert PYTHON_WARNING.findall(log) == []
+
+
+def test_the_warning_pattern_finds_what_python_prints():
+    import subprocess
+
+    printed = subprocess.run([sys.executable, "-c", "import warnings; warnings.warn('x', FutureWarning)"],
+                             capture_output=True, text=True).stderr
+    assert len(PYTHON_WARNING.findall(printed)) == 1
 
 
 def test_predict_refuses_unknown_model(tmp_path):

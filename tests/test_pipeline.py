@@ -4,7 +4,7 @@ import json
 
 import yaml
 
-from conftest import make_project, run_cmd
+from conftest import PYTHON_WARNING, make_project, run_cmd
 from uwdepth.evaluation.claims import PRECONDITION_VERDICTS, VERDICTS
 
 
@@ -13,7 +13,8 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     dag = run_cmd(["dvc", "dag"], work)
     for stage in ("download_split", "preprocess", "pretrain", "train@full", "evaluate@full", "report"):
         assert stage in dag
-    run_cmd(["dvc", "repro"], work)
+    log = run_cmd(["dvc", "repro"], work, stderr=True)
+    assert PYTHON_WARNING.findall(log) == []  # no stage prints a Python warning
     table = (work / "reports" / "ablation.md").read_text()
     for name in params["ablations"]:
         assert f"| {name} |" in table
