@@ -73,6 +73,7 @@ stages:
       - src/uwdepth/config.py
       - src/uwdepth/memory.py
       - src/uwdepth/device.py
+      - src/uwdepth/gpus.py
       - src/uwdepth/visualize.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
@@ -95,6 +96,8 @@ stages:
       - train.device
       - train.init_from
       - train.validate
+      - hardware.nproc_per_node     # the ranks train each start together (rank-split batches); where the
+      - hardware.nnodes             # rendezvous is and gpu_locks change nothing trained, so they are not listed
       - loss.smoothness
       - loss.automask
       - augment.color_jitter
@@ -137,6 +140,7 @@ stages:
         - src/uwdepth/config.py
         - src/uwdepth/memory.py
         - src/uwdepth/device.py
+        - src/uwdepth/gpus.py
         - src/uwdepth/visualize.py
         - src/uwdepth/data/__init__.py
         - src/uwdepth/data/augment.py
@@ -157,6 +161,8 @@ stages:
         - augment
         - ablations.${key}
         - preprocess.reference_width
+        - hardware.nproc_per_node   # as pretrain's
+        - hardware.nnodes
       outs:
         - data/models/${key}
         - reports/train/${key}.json:
@@ -175,6 +181,7 @@ stages:
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/device.py
+      - src/uwdepth/gpus.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
@@ -207,6 +214,7 @@ stages:
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/device.py
+      - src/uwdepth/gpus.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
@@ -244,6 +252,7 @@ stages:
         - src/uwdepth/composition.py
         - src/uwdepth/config.py
         - src/uwdepth/device.py
+        - src/uwdepth/gpus.py
         - src/uwdepth/stats.py
         - src/uwdepth/data/__init__.py
         - src/uwdepth/data/augment.py

@@ -142,6 +142,11 @@ eval:
 report:
   preview_frames: 4
   max_frame_gap: 6
+hardware:
+  nproc_per_node: 1
+  nnodes: 1
+  rdzv_endpoint: null
+  gpu_locks: null
 ablations:
   baseline:
     loss:

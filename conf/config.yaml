@@ -171,3 +171,9 @@ eval:
 report:
   preview_frames: 4
   max_frame_gap: 6
+
+hardware:                    # GPUs beyond train.device and train.workers (docs/gpus.md)
+  nproc_per_node: 1          # > 1 (or nnodes > 1): each training run is one DDP run launched through torchrun,
+  nnodes: 1                  # train.batch_size the global batch split across the ranks, train.lr applied to it
+  rdzv_endpoint: null        # host:port where the nodes meet, when nnodes > 1
+  gpu_locks: null            # a folder all queued experiments see: each GPU stage takes one free GPU there

@@ -12,6 +12,7 @@ from uwdepth.data import layout
 from uwdepth.data.cache import Cache
 from uwdepth.device import select_device
 from uwdepth.errors import run_cli
+from uwdepth.gpus import claim_gpu
 from uwdepth.evaluation import evaluate
 from uwdepth.models import checkpoint as ckpt
 
@@ -26,6 +27,7 @@ def main(argv=None):
     group.add_argument("--start", action="store_true", help="evaluate the rows' starts (pretrain, one per seed)")
     args = parser.parse_args(argv)
     params = load_params()
+    claim_gpu(params.hardware.gpu_locks)  # a queued experiment's GPU of its own, before CUDA starts
     layout.set_max_pixels(params.data.max_pixels)
     cfg = params.eval
     name = "priors" if args.priors else "start" if args.start else stage_row(args.ablation, "evaluate")

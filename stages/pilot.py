@@ -13,12 +13,11 @@ from pathlib import Path
 from uwdepth.atomic import atomic_write_text, to_json
 from uwdepth.config import load_params, resolution_scale
 from uwdepth.data.cache import Cache
-from uwdepth.device import select_device
 from uwdepth.errors import ConfigError, run_cli
 from uwdepth.evaluation.learning_curve import choose_steps, pilot_setting, read_val_curves
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.machine import describe_machine
-from uwdepth.method.runs import plan_workers, pretrained_init, train_ablation
+from uwdepth.method.runs import plan_stage, pretrained_init, train_ablation
 from uwdepth.method.train import RunConfig
 
 START, REPORTS = Path("data/models/pretrain"), Path("reports/pilot")
@@ -48,11 +47,11 @@ def main(argv=None):
                                                       scale=scale, lr_step=cfg.steps),  # constant: no drop in the run
                                 checkpoint_every=cfg.val_every, validate=True, keep="last")
             for seed in cfg.seeds]
-    workers, threads = plan_workers(len(runs), cuda=select_device(params.train.device).type == "cuda")
+    workers, threads, gpus = plan_stage(len(runs), params.train.device, params.hardware)
     summary = train_ablation("pilot", runs, cache, Path("data/pilot"), Path("data/checkpoints/pilot"),
                              REPORTS / "curves", REPORTS / "train.json", {s: pretrained_init(START, s) for s in cfg.seeds},
                              extra={"row": cfg.row, "constant_lr": params.train.lr}, workers=workers,
-                             threads=threads, val_metrics=depth_metrics)
+                             threads=threads, val_metrics=depth_metrics, gpus=gpus)
     fps = [r["frames_per_s"] for r in summary["runs"].values()]
     print(f"pilot: {cfg.row}, {len(runs)} seed(s), {cfg.steps} steps at {fps} frames/s")
     return write_choice(params)

@@ -9,15 +9,13 @@ import shutil
 import sys
 from pathlib import Path
 
-import torch
-
-from uwdepth.atomic import stage_outputs, to_json
+from uwdepth.atomic import to_json
 from uwdepth.config import HomomorphicConfig, LossConfig, load_params, resolution_scale
 from uwdepth.data.cache import Cache
 from uwdepth.errors import ConfigError, run_cli
 from uwdepth.evaluation.metrics import depth_metrics
-from uwdepth.device import select_device
-from uwdepth.method.runs import plan_workers, remove_watch, train_side_by_side
+from uwdepth.method.launch import hand_to_ranks, launched_rank, rank_outputs
+from uwdepth.method.runs import plan_stage, remove_watch, train_side_by_side
 from uwdepth.method.train import RunConfig
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models.build import build_networks
@@ -48,6 +46,8 @@ def imagenet_or_refuse(model, refuse: bool) -> str:
 
 def main(argv=None):
     params = load_params()
+    if hand_to_ranks(params.hardware, Path(__file__), [], "pretrain"):
+        return
     cfg = params.pretrain
     cache = Cache("data/cache")
     # Monodepth2's own recipe in both phases: alpha 0.15, no underwater additions (their settings at
@@ -57,9 +57,7 @@ def main(argv=None):
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
 
     seeds = cfg.seeds
-    workers, threads = plan_workers(len(seeds), cuda=select_device(params.train.device).type == "cuda")
-    if workers == 1:
-        torch.set_num_threads(threads)
+    workers, threads, gpus = plan_stage(len(seeds), params.train.device, params.hardware)
 
     def phase(name: str, steps: int, lr_step: int, use_twin: bool, weights: Path, curves: Path,
               starts: dict[int, Path | None]) -> dict:
@@ -73,9 +71,9 @@ def main(argv=None):
             work = WORK / f"s{seed}" / name
             jobs.append((run, cache.root, start_folder(weights, seed), work, start_folder(curves, seed) / name,
                          starts[seed], k == 0, start_folder(WATCH, seed) / name, depth_metrics))
-        return {f"s{seed}": r for seed, r in zip(seeds, train_side_by_side(jobs, workers, threads))}
+        return {f"s{seed}": r for seed, r in zip(seeds, train_side_by_side(jobs, workers, threads, gpus))}
 
-    with stage_outputs() as out:
+    with rank_outputs() as out:  # every rank trains, rank 0 publishes
         weights, curves = out.dir(OUT), out.dir(LIVE)
         info = {"seeds": seeds, "workers": workers, "threads_per_worker": threads, "phases": {}}
         starts = dict.fromkeys(seeds)
@@ -108,6 +106,8 @@ def main(argv=None):
         # Only what decides the starts goes beside the weights (timings would change the folder's hash).
         (weights / "INFO.json").write_text(to_json({"weights": info["weights"], "from": info["from"], "seeds": seeds}))
         out.write_json(SUMMARY, info)
+    if launched_rank() != 0:
+        return
     remove_watch(WATCH)
     print(f"pretrain: {len(seeds)} start(s) from {info['from']}")
 

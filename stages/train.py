@@ -5,15 +5,13 @@ import argparse
 import sys
 from pathlib import Path
 
-import torch
-
 from uwdepth.config import load_params, resolution_scale, stage_row
 from uwdepth.data.augment import cutoff_span
 from uwdepth.data.cache import Cache
-from uwdepth.device import select_device
 from uwdepth.errors import run_cli
 from uwdepth.evaluation.metrics import depth_metrics
-from uwdepth.method.runs import describe_start, plan_workers, pretrained_init, train_ablation
+from uwdepth.method.launch import hand_to_ranks, launched_rank
+from uwdepth.method.runs import describe_start, plan_stage, pretrained_init, train_ablation
 from uwdepth.method.train import RunConfig
 
 
@@ -24,11 +22,11 @@ def main(argv=None):
     params = load_params()
     name = stage_row(args.ablation, "train")
     loss, augment = params.ablation(name)
+    if hand_to_ranks(params.hardware, Path(__file__), ["--ablation", name], f"train@{name}"):
+        return
     cache = Cache("data/cache")
-    workers, threads = plan_workers(len(params.train.seeds), params.train.workers, params.train.threads,
-                                    cuda=select_device(params.train.device).type == "cuda")
-    if workers == 1:
-        torch.set_num_threads(threads)
+    workers, threads, gpus = plan_stage(len(params.train.seeds), params.train.device, params.hardware,
+                                        params.train.workers, params.train.threads)
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
     runs = [RunConfig.from_config(params.train, params.model, loss, augment, seed, scale=scale)
             for seed in params.train.seeds]
@@ -44,7 +42,9 @@ def main(argv=None):
                              extra={"start": {f"s{seed}": describe_start(start, seed) for seed in seeds},
                                     "effective": effective},
                              workers=workers, threads=threads, watch_dir=Path("reports/live") / name,
-                             val_metrics=depth_metrics)
+                             val_metrics=depth_metrics, gpus=gpus)
+    if launched_rank() != 0:
+        return
     fps = [r["frames_per_s"] for r in summary["runs"].values()]
     print(f"train@{name}: {len(runs)} run(s), {fps} frames/s; LVW window {effective['lvw_kernel']}, "
           f"cutoffs {effective['cutoff_range_nyquist']} of Nyquist at {cache.width} px wide")

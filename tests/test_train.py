@@ -164,16 +164,24 @@ def test_seeds_side_by_side_equal_seeds_one_after_another(tiny_cache, tmp_path):
     runs = [_run(steps=2, seed=s, loss=LossConfig(automask=True)) for s in (0, 1)]
     torch.set_num_threads(1)  # the workers' thread count, so that both sides sum in the same order
     try:
-        for workers, name in ((1, "sequential"), (2, "parallel")):
+        # the parallel side as on a node of two GPUs: each worker is shown one (fake) device of its own
+        for workers, name, gpus in ((1, "sequential", None), (2, "parallel", ["3", "5"])):
             train_ablation(name, runs, cache, tmp_path / name / "models", tmp_path / name / "ck", tmp_path / name / "live",
-                           tmp_path / name / "summary.json", None, workers=workers, threads=1)
+                           tmp_path / name / "summary.json", None, workers=workers, threads=1, gpus=gpus)
     finally:
         torch.set_num_threads(2)
     for seed in ("s0", "s1"):
         assert _same_weights(tmp_path / "sequential" / "models" / seed, tmp_path / "parallel" / "models" / seed)
     assert not _same_weights(tmp_path / "parallel" / "models" / "s0", tmp_path / "parallel" / "models" / "s1")
+    ran_on = {seed: run["gpu"] for seed, run in json.loads((tmp_path / "parallel" / "summary.json").read_text())["runs"].items()}
+    assert sorted(ran_on.values()) == ["3", "5"], ran_on  # two workers, one GPU each
     assert plan_workers(3, cores=2) == (3, 1) and plan_workers(1, cores=2) == (1, 2)
-    assert plan_workers(3, cuda=True, cores=16) == (1, 16) and plan_workers(3, workers=2, cores=8) == (2, 4)
+    assert plan_workers(3, cuda=True, cores=16, gpus=1) == (1, 16) and plan_workers(3, workers=2, cores=8) == (2, 4)
+    # a GPU node: one run per GPU, never more runs at once than GPUs; a DDP rank trains its runs in turn
+    assert plan_workers(3, cuda=True, cores=16, gpus=4) == (3, 5) and plan_workers(8, cuda=True, cores=16, gpus=4) == (4, 4)
+    assert plan_workers(8, workers=2, cuda=True, cores=16, gpus=4) == (2, 8)
+    assert plan_workers(8, workers=6, cuda=True, cores=16, gpus=4) == (4, 4)
+    assert plan_workers(3, cores=16, ranks=4) == (1, 4)
 
 
 def test_curves_are_cut_back_to_the_checkpoint_with_dvclives_line_ending(tmp_path):

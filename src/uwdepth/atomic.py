@@ -376,6 +376,38 @@ class StagedOutputs:
         self._locks.clear()
 
 
+class ScratchOutputs(StagedOutputs):
+    """StagedOutputs that publish nothing: every output is staged in a private temporary folder
+    and removed at the end (a DDP rank other than 0 runs the stage's code without writing it)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._root = Path(tempfile.mkdtemp(prefix="uwdepth-scratch-"))
+
+    def _claim(self, target: str | Path, make) -> Path:
+        if target in self._staged:
+            raise ValueError(f"{target} is staged twice")
+        self._staged[target] = Path(make(f"{Path(target).name}{MARK}", self._root))
+        return self._staged[target]
+
+    def publish(self) -> None:
+        self.discard()
+
+    def discard(self) -> None:
+        shutil.rmtree(self._root, ignore_errors=True)
+        self._staged.clear()
+
+
+@contextlib.contextmanager
+def scratch_outputs() -> Iterator[ScratchOutputs]:
+    """stage_outputs' counterpart whose outputs are all thrown away, whether the block succeeds or not."""
+    outputs = ScratchOutputs()
+    try:
+        yield outputs
+    finally:
+        outputs.discard()
+
+
 @contextlib.contextmanager
 def stage_outputs(vet_old: Callable[[Path, Path], None] | None = None) -> Iterator[StagedOutputs]:
     """Stage outputs inside the block; publish all of them if it succeeds, discard all if not

@@ -282,6 +282,31 @@ class ReportConfig:
 
 
 @dataclass(frozen=True)
+class HardwareConfig:
+    """How the training stages spread over GPUs beyond train.device and train.workers (docs/gpus.md).
+
+    nproc_per_node x nnodes > 1: each run of the train and pretrain stages is one DDP run of that many
+    ranks, launched by PyTorch's torchrun from the stage (train.batch_size is the global batch, split
+    across the ranks; train.lr applies to it). nnodes > 1 also needs rdzv_endpoint, the host:port
+    where the nodes meet (torchrun's c10d rendezvous). gpu_locks: a folder every queued experiment
+    sees; each GPU stage takes one free GPU there for itself (`dvc queue start -j <GPUs>`)."""
+
+    nproc_per_node: int = _bounded(1, 1, 64)
+    nnodes: int = _bounded(1, 1, 1024)
+    rdzv_endpoint: str | None = None
+    gpu_locks: str | None = None
+
+    @property
+    def ranks(self) -> int:
+        """How many DDP ranks train one run."""
+        return self.nproc_per_node * self.nnodes
+
+
+# host:port, the host a name or an IPv4 address (torchrun's rendezvous endpoint)
+ENDPOINT_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9.-]*:[0-9]{1,5}")
+
+
+@dataclass(frozen=True)
 class Params:
     data: DataConfig = field(default_factory=DataConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
@@ -296,6 +321,7 @@ class Params:
     uwnet: UwnetConfig = field(default_factory=UwnetConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
 
     def ablation(self, name: str) -> tuple[LossConfig, AugmentConfig]:
         """The loss and augmentation settings of one row: the shared sections with its overrides."""
@@ -497,6 +523,24 @@ def _check_consistency(params: Params) -> None:
         raise ConfigError("params.yaml: data.synthetic.water must list at least one water type")
     if not params.ablations:
         raise ConfigError("params.yaml: ablations must name at least one training run")
+    _check_hardware(params.hardware, params.train.batch_size)
+
+
+def _check_hardware(hardware: HardwareConfig, batch_size: int) -> None:
+    """The DDP and GPU-lock settings fit together: a global batch the ranks split evenly, a
+    rendezvous for several nodes, and one GPU, not several ranks, for a queued experiment."""
+    if batch_size % hardware.ranks:
+        raise ConfigError(f"params.yaml: train.batch_size = {batch_size} must split evenly across the "
+                          f"hardware.nproc_per_node x hardware.nnodes = {hardware.ranks} ranks (it is the global batch)")
+    endpoint = hardware.rdzv_endpoint
+    if endpoint is not None and not ENDPOINT_PATTERN.fullmatch(endpoint):
+        raise ConfigError(f"params.yaml: hardware.rdzv_endpoint must be host:port, got {_shorten(repr(endpoint))}")
+    if hardware.nnodes > 1 and endpoint is None:
+        raise ConfigError(f"params.yaml: hardware.nnodes = {hardware.nnodes} needs hardware.rdzv_endpoint, the "
+                          "host:port where the nodes meet (docs/gpus.md)")
+    if hardware.gpu_locks is not None and hardware.ranks > 1:
+        raise ConfigError("params.yaml: hardware.gpu_locks gives each stage one GPU; it cannot also train with "
+                          f"hardware.nproc_per_node x hardware.nnodes = {hardware.ranks} ranks")
 
 
 def stage_row(given: str | None, stage: str, environ: dict | None = None) -> str:

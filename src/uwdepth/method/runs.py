@@ -17,16 +17,21 @@ import os
 import re
 import shutil
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
 
-from uwdepth.atomic import atomic_write_text, stage_outputs
+from uwdepth.atomic import atomic_write_text
 from uwdepth.checksum import sha256_of
 from uwdepth.data.cache import Cache
-from uwdepth.errors import ConfigError
+from uwdepth.config import HardwareConfig
+from uwdepth.device import select_device
+from uwdepth.errors import ConfigError, UwdepthError
+from uwdepth.gpus import visible_gpus
+from uwdepth.method.launch import launched_rank, launched_world, rank_outputs
 from uwdepth.method.train import RunConfig, train
 from uwdepth.models.checkpoint import start_folder
 from uwdepth.visualize import preview_strip
@@ -141,64 +146,125 @@ def train_logged(run: RunConfig, cache: Cache, weights_dir: Path, work_dir: Path
                         val_metrics=val_metrics)
     finally:
         log.end()
-    shutil.copytree(work_dir / "live", curves_dir, dirs_exist_ok=True)
+    if launched_rank() == 0:  # the other ranks log nothing
+        shutil.copytree(work_dir / "live", curves_dir, dirs_exist_ok=True)
     return summary
 
 
 def plan_workers(runs: int, workers: int | str = "auto", threads: int | None = None, cuda: bool = False,
-                 cores: int | None = None) -> tuple[int, int]:
-    """(workers, threads per worker) for training `runs` runs. On a GPU one run at a time. On CPU,
-    "auto" trains all runs at once with the cores shared out: small networks use one core each
-    better than two cores one run (measured in reports/bench.md); a single run keeps every core."""
+                 cores: int | None = None, gpus: int | None = None, ranks: int = 1) -> tuple[int, int]:
+    """(workers, threads per worker) for training `runs` runs. On GPUs at most one run per visible GPU
+    (gpus: how many; default: visible_gpus()), "auto" as many as there are. On CPU, "auto" trains all
+    runs at once with the cores shared out: small networks use one core each better than two cores
+    one run (measured in reports/bench.md); a single run keeps every core. ranks > 1: this process
+    is one of that many DDP ranks on the node, which train each run together, one run at a time."""
     cores = cores or len(os.sched_getaffinity(0)) or 1
+    if ranks > 1:
+        return 1, threads or max(1, cores // ranks)
     if cuda:
-        return 1, threads or cores
+        most = max(1, min(runs, len(visible_gpus()) if gpus is None else gpus))
+        workers = most if workers == "auto" else max(1, min(int(workers), most))
+        return workers, threads or max(1, cores // workers)
     if workers == "auto":
         workers = runs if cores > 1 else 1
     workers = max(1, min(int(workers), runs))
     return workers, threads or max(1, cores // workers)
 
 
+def worker_gpus(workers: int, cuda: bool) -> list[str] | None:
+    """The GPU of each side-by-side worker, or None where the runs share this process's device (CPU,
+    or one worker)."""
+    return visible_gpus()[:workers] if cuda and workers > 1 else None
+
+
+def plan_stage(runs: int, device: str, hardware: HardwareConfig, workers: int | str = "auto",
+               threads: int | None = None) -> tuple[int, int, list[str] | None]:
+    """A training stage's (workers, threads per worker, GPU per worker or None) for `runs` runs on
+    train.device `device` (plan_workers, worker_gpus); a DDP rank trains the runs one at a time.
+    With one worker, this process's torch threads are set here."""
+    cuda = select_device(device).type == "cuda"
+    ranks = hardware.nproc_per_node if launched_world() > 1 else 1
+    workers, threads = plan_workers(runs, workers, threads, cuda=cuda, ranks=ranks)
+    if workers == 1:
+        torch.set_num_threads(threads)
+    return workers, threads, worker_gpus(workers, cuda)
+
+
 def _train_job(job: tuple) -> dict:
-    """One run in a worker process (threads are set by the pool's initializer)."""
+    """One run in a worker process (threads and GPU are set by the pool's initializer)."""
     run, cache_root, weights_dir, work_dir, curves_dir, init_from, progress, watch, val_metrics = job
-    return train_logged(run, Cache(cache_root, verify=False), weights_dir, work_dir, curves_dir, init_from, progress,
-                        watch, val_metrics)
+    summary = train_logged(run, Cache(cache_root, verify=False), weights_dir, work_dir, curves_dir, init_from, progress,
+                           watch, val_metrics)
+    return {**summary, "gpu": _worker_gpu} if _worker_gpu is not None else summary
 
 
-def train_side_by_side(jobs: list[tuple], workers: int = 1, threads: int | None = None) -> list[dict]:
-    """Run train_logged's argument tuples (see _train_job), `workers` at a time with `threads` each;
-    their summaries in order."""
-    if workers > 1:
-        context = multiprocessing.get_context("spawn")  # no forked copies of the parent's torch threads
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=torch.set_num_threads,
-                                 initargs=(threads or 1,)) as pool:
-            return list(pool.map(_train_job, jobs))
-    return [_train_job(job) for job in jobs]
+_worker_gpu: str | None = None  # the GPU a side-by-side worker process took for itself
+
+
+def _start_worker(threads: int, gpus) -> None:
+    """A pool worker's first act: its thread count and, on GPUs, one GPU of its own from the queue
+    of free ones (each worker takes one and keeps it for its life), before CUDA initialises."""
+    global _worker_gpu
+    torch.set_num_threads(threads)
+    if gpus is not None:
+        _worker_gpu = gpus.get_nowait()
+        os.environ["CUDA_VISIBLE_DEVICES"] = _worker_gpu
+
+
+def train_side_by_side(jobs: list[tuple], workers: int = 1, threads: int | None = None,
+                       gpus: list[str] | None = None, job: Callable[[tuple], dict] = _train_job) -> list[dict]:
+    """Run train_logged's argument tuples (see _train_job), `workers` at a time with `threads` each,
+    on GPUs one worker per GPU of `gpus` (as many as workers; the next run starts on a GPU when its
+    run ends); their summaries in order. The seed decides every draw, so where a run trains does
+    not change what it computes. A worker process that dies (killed, or out of memory) fails all
+    in one line naming the seeds it left unfinished. job: what a worker does with a tuple."""
+    if workers == 1:
+        return [job(one) for one in jobs]
+    if gpus is not None and len(gpus) < workers:
+        raise ValueError(f"{workers} workers need a GPU each, got {gpus}")
+    context = multiprocessing.get_context("spawn")  # no forked copies of the parent's torch threads
+    free = None
+    if gpus is not None:
+        free = context.Queue()
+        for gpu in gpus[:workers]:
+            free.put(gpu)
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
+                             initargs=(threads or 1, free)) as pool:
+        futures = [pool.submit(job, one) for one in jobs]
+        try:
+            return [future.result() for future in futures]
+        except BrokenProcessPool:
+            unfinished = [one[0].seed for one, future in zip(jobs, futures) if future.exception() is not None]
+            where = f" on GPUs {', '.join(gpus[:workers])}" if gpus is not None else ""
+            raise UwdepthError(f"a training worker process died (killed, or out of memory) with seeds {unfinished} "
+                               f"unfinished{where}; a re-run resumes every seed from its last checkpoint") from None
 
 
 def train_ablation(name: str, runs: list[RunConfig], cache: Cache, models_dir: Path, checkpoints_dir: Path,
                    live_dir: Path, summary_path: Path, starts: dict[int, Path | None] | None = None,
                    extra: dict | None = None, workers: int = 1, threads: int | None = None,
                    watch_dir: Path | None = None,
-                   val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None) -> dict:
+                   val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None,
+                   gpus: list[str] | None = None) -> dict:
     """Train one ablation for every seed, `workers` runs at a time with `threads` each; seed s starts
     from starts[s] (missing or None: random weights). Publishes, all at once when every seed is done:
     weights to models_dir/s<seed>, curves to live_dir/s<seed>, the summary (plus ``extra``) to
     summary_path. While they train, the curves are mirrored to watch_dir/s<seed>, which is removed
-    once the stage has published."""
+    once the stage has published. gpus: one per worker (see train_side_by_side). Under torchrun
+    every rank trains, and only rank 0 publishes."""
     starts = starts or {}
-    with stage_outputs() as out:
+    main = launched_rank() == 0
+    with rank_outputs() as out:
         models, curves = out.dir(models_dir), out.dir(live_dir)
         jobs = [(run, cache.root, models / f"s{run.seed}", checkpoints_dir / f"s{run.seed}", curves / f"s{run.seed}",
                  starts.get(run.seed), k == 0, None if watch_dir is None else Path(watch_dir) / f"s{run.seed}",
                  val_metrics)
                 for k, run in enumerate(runs)]
-        results = train_side_by_side(jobs, workers, threads)
+        results = train_side_by_side(jobs, workers, threads, gpus)
         summary = {"ablation": name, **(extra or {}), "workers": workers, "threads_per_worker": threads,
                    "runs": {f"s{run.seed}": result for run, result in zip(runs, results)}}
         out.write_json(summary_path, summary)
-    if watch_dir is not None:
+    if watch_dir is not None and main:
         remove_watch(Path(watch_dir))
     return summary
 

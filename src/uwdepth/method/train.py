@@ -265,6 +265,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     device = select_device(run.device)
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        torch.cuda.set_device(device)  # NCCL's collectives run on the current device: this rank's own
     opt = _Optimisation.build(run, device, world, init_from, networks)
     nets, params = opt.nets, opt.params
     batcher = Batcher(cache.in_air() if run.use_twin else cache.split("train"),
@@ -273,7 +274,8 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     gaps = cache.frame_gaps()  # the same frames at another gap are other training data
     fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True) + _code_fingerprint()
                                   + (json.dumps(gaps, sort_keys=True) if gaps else "")
-                                  + (_folder_fingerprint(init_from) if init_from is not None else ""))
+                                  + (_folder_fingerprint(init_from) if init_from is not None else "")
+                                  + (f"ranks{world}" if world > 1 else ""))  # rank-split batches: another run
     checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, fingerprint, writes=rank == 0)
     autocast = device.type == "cuda"
     per_rank = max(1, run.batch_size // world)
@@ -341,6 +343,8 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         # The first scene's camera at training resolution: what predict falls back on.
         info = model_info(run.model, cache.height, cache.width, cache.manifest["intrinsics"][cache.scenes[0]])
         ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
+    if world > 1:
+        dist.barrier()  # the weights are written before any rank goes on (a next phase starts from them)
     return {**summary, "world_size": world, "device": str(device)}
 
 

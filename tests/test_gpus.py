@@ -1,0 +1,185 @@
+"""Spreading runs over GPUs, on CPU: side-by-side workers on fake devices, a GPU of its own per
+queued experiment, and one run over two gloo ranks launched by the stages through torchrun."""
+
+import os
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from conftest import REPO, make_project, run_cmd
+from uwdepth.config import HardwareConfig, ModelConfig, parse_params
+from uwdepth.errors import ConfigError, UwdepthError, run_cli
+from uwdepth.method.launch import torchrun_arguments
+from uwdepth.method.runs import train_side_by_side
+from uwdepth.models import checkpoint as ckpt
+from uwdepth.models.build import build_networks
+
+
+def record_where_it_ran(job: tuple) -> dict:
+    """A worker's stand-in for a training run: note the seed, the process and the device it was shown
+    (one file per call), hold the worker a moment so that both workers take runs, and die outright
+    for the seed named to crash."""
+    run, folder, crash = job
+    if run.seed == crash:
+        os._exit(3)  # as a run killed by the system: no exception, no result
+    seen = os.environ.get("CUDA_VISIBLE_DEVICES")
+    (Path(folder) / f"s{run.seed}-{os.getpid()}-{time.monotonic_ns()}").write_text(seen)
+    time.sleep(0.3)
+    return {"seed": run.seed, "pid": os.getpid(), "gpu": seen}
+
+
+def test_one_worker_per_gpu_each_seed_once_in_order(tmp_path):
+    seeds = [0, 1, 2, 3, 4]
+    jobs = [(types.SimpleNamespace(seed=s), tmp_path, None) for s in seeds]
+    results = train_side_by_side(jobs, workers=2, threads=1, gpus=["3", "5"], job=record_where_it_ran)
+    assert [r["seed"] for r in results] == seeds  # summaries in the seeds' order
+    calls = sorted(p.name.split("-")[0] for p in tmp_path.iterdir())
+    assert calls == [f"s{s}" for s in seeds]  # every seed ran exactly once
+    device_of = {}
+    for r in results:
+        assert device_of.setdefault(r["pid"], r["gpu"]) == r["gpu"]  # a worker keeps its one device
+    assert sorted(device_of.values()) == ["3", "5"]  # two workers, each shown only its own GPU
+
+
+def test_a_worker_that_dies_fails_the_stage_in_one_line(tmp_path, capsys):
+    jobs = [(types.SimpleNamespace(seed=s), tmp_path, 2) for s in (0, 1, 2, 3)]
+
+    def stage(argv):
+        train_side_by_side(jobs, workers=2, threads=1, gpus=["0", "1"], job=record_where_it_ran)
+
+    assert run_cli(stage) == UwdepthError.exit_code
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: a training worker process died")
+    assert "2" in err.split("seeds")[1].split("unfinished")[0] and "GPUs 0, 1" in err
+
+
+CLAIM = """
+import os, pathlib, sys, time
+from uwdepth.errors import run_cli
+from uwdepth.gpus import claim_gpu
+
+def main(argv):
+    gpu = claim_gpu(sys.argv[1], wait_s=float(sys.argv[2]))
+    print(gpu, os.environ["CUDA_VISIBLE_DEVICES"], flush=True)
+    while not pathlib.Path(sys.argv[3]).exists():
+        time.sleep(0.05)
+
+sys.exit(run_cli(main))
+"""
+
+
+def _claimer(locks: Path, release: Path, wait_s: float) -> subprocess.Popen:
+    """A stage process of a queued experiment on a node of two (fake) GPUs: it claims one, says
+    which, and holds it until `release` exists."""
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": "0,1", "PYTHONPATH": str(REPO / "src")}
+    return subprocess.Popen([sys.executable, "-c", CLAIM, str(locks), str(wait_s), str(release)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_queued_experiments_each_take_a_gpu_of_their_own(tmp_path):
+    locks = tmp_path / "locks"
+    first, second = _claimer(locks, tmp_path / "a", 0), _claimer(locks, tmp_path / "b", 0)
+    taken = [first.stdout.readline().split(), second.stdout.readline().split()]
+    assert sorted(gpu for gpu, _ in taken) == ["0", "1"]
+    assert all(gpu == visible for gpu, visible in taken)  # each process sees only the GPU it holds
+    third = _claimer(locks, tmp_path / "c", 0.5)  # both taken: it waits, then gives up in one line
+    _, err = third.communicate(timeout=60)
+    assert third.returncode == 1 and err.strip().splitlines()[-1].startswith("error: every GPU of 0, 1 stayed taken")
+    (tmp_path / "a").touch()  # the first experiment's stage ends: its GPU is free again
+    first.wait(timeout=60)
+    fourth = _claimer(locks, tmp_path / "d", 30)
+    assert fourth.stdout.readline().split()[0] == taken[0][0]
+    (tmp_path / "b").touch()
+    (tmp_path / "d").touch()
+    for process in (second, fourth):
+        process.wait(timeout=60)
+        assert process.returncode == 0
+
+
+def test_hardware_settings_are_checked_together():
+    base = yaml.safe_load((REPO / "params.yaml").read_text())
+
+    def with_hardware(**hardware):
+        return parse_params({**base, "hardware": {**base["hardware"], **hardware}})
+
+    assert with_hardware(nproc_per_node=4).hardware.ranks == 4
+    for bad, named in (({"nproc_per_node": 3}, "train.batch_size = 8 must split evenly"),
+                       ({"nnodes": 2}, "needs hardware.rdzv_endpoint"),
+                       ({"nnodes": 2, "rdzv_endpoint": "node 1"}, "must be host:port"),
+                       ({"nproc_per_node": 2, "gpu_locks": "/tmp/locks"}, "cannot also train with"),
+                       ({"nproc_per_node": 0}, "hardware.nproc_per_node = 0 is out of range")):
+        with pytest.raises(ConfigError, match=named):
+            with_hardware(**bad)
+    args = torchrun_arguments(HardwareConfig(nproc_per_node=4, nnodes=2, rdzv_endpoint="gpu01:29500"),
+                              Path("stages/train.py"), ["--ablation", "full"], "train@full")
+    assert args[args.index("--rdzv_endpoint") + 1] == "gpu01:29500" and args[args.index("--rdzv_id") + 1] == "train-full"
+    assert args[-3:] == ["stages/train.py", "--ablation", "full"]
+
+
+def _weights(folder: Path) -> torch.Tensor:
+    """Every trained parameter of a published model folder, flattened into one (not the batch norms'
+    running statistics: each rank's are of its own frames, and rank 0's are the ones kept)."""
+    tensors = []
+    for name in ckpt.WEIGHT_FILES:
+        state = torch.load(folder / name, weights_only=True)
+        tensors += [v.float().flatten() for k, v in state.items()
+                    if isinstance(v, torch.Tensor) and v.is_floating_point() and "running_" not in k]
+    return torch.cat(tensors)
+
+
+# The tiny project's training split holds one target frame (a single scene of 7 frames: 3 train, 1 val,
+# 3 test), so a global batch of 4 is that frame 4 times and each of two ranks has it twice: the same
+# loss, batch norms included, as one process of 4 (no flip or jitter either, whose draws are per
+# rank). The loss's per-pixel minimum over the sources turns rounding into other choices, so even one
+# process of 2 copies trains apart from one of 4; that spread is the yardstick. Stated tolerance: the
+# two-rank run's weight update (trained minus start) is no farther from the one-process run's than
+# DDP_TOLERANCE times the batch-2 process's is. Each rank computes that batch-2 process's gradient,
+# so the two-rank run matches it to float rounding (EXACT_TOLERANCE, relative).
+DDP_TOLERANCE, EXACT_TOLERANCE = 2.0, 1e-5
+
+
+@pytest.mark.slow
+def test_dvc_repro_trains_one_run_over_two_ranks_as_one_process_does(tmp_path):
+    work, params = make_project(tmp_path, {"data": {"synthetic": {"scenes": 1, "frames": 7}, "train_only_scenes": []},
+                                           "train": {"batch_size": 4}, "augment": {"flip": False, "color_jitter": False},
+                                           "hardware": {"nproc_per_node": 2}})
+    params["ablations"] = {"baseline": params["ablations"]["baseline"]}
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    env = {"OMP_NUM_THREADS": "1"}
+    out = run_cmd(["dvc", "repro", "train@baseline"], work, env_extra=env)
+    assert "pretrain: 1 start(s)" in out and "train@baseline: 1 run(s)" in out
+    assert out.count("train@baseline: 1 run(s)") == 1  # rank 0 speaks, the other rank does not
+    ranked = {name: _weights(work / "data" / "models" / name / "s0") for name in ("pretrain", "baseline")}
+    summary = yaml.safe_load((work / "reports" / "train" / "baseline.json").read_text())
+    assert summary["runs"]["s0"]["world_size"] == 2
+    assert not list(work.rglob("*uwdepth-scratch*"))
+
+    runs = {"ranked": ranked}
+    for name, hardware, batch in (("single", 1, 4), ("half", 1, 2)):
+        params["hardware"]["nproc_per_node"], params["train"]["batch_size"] = hardware, batch
+        (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+        run_cmd(["dvc", "repro", "train@baseline"], work, env_extra=env)
+        summary = yaml.safe_load((work / "reports" / "train" / "baseline.json").read_text())
+        assert summary["runs"]["s0"]["world_size"] == 1 and summary["runs"]["s0"]["resumed_from"] == 0
+        runs[name] = {stage: _weights(work / "data" / "models" / stage / "s0") for stage in ranked}
+    torch.manual_seed(0)  # the start's own random initialisation (seed 0), saved as a model folder
+    nets = build_networks(ModelConfig(**params["model"]))
+    ckpt.save_weights(tmp_path / "random", nets.depth, nets.pose, {"height": 32, "width": 64})
+    random = _weights(tmp_path / "random")
+
+    def update(name: str, stage: str) -> torch.Tensor:
+        start = random if stage == "pretrain" else runs[name]["pretrain"]
+        return runs[name][stage] - start
+
+    for stage in ranked:
+        single = update("single", stage)
+        apart, spread = ((update(other, stage) - single).norm() / single.norm() for other in ("ranked", "half"))
+        assert 0 < apart <= DDP_TOLERANCE * spread, stage
+        half = update("half", stage)
+        assert (update("ranked", stage) - half).norm() <= EXACT_TOLERANCE * half.norm(), stage
