@@ -7,7 +7,7 @@ export PYTHONUNBUFFERED := 1
 # Stage commands call `python`: make it the project environment.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup repro test test-all bench clean params pilot parity footage-trial
+.PHONY: setup repro test test-all bench gpu-check clean params pilot parity footage-trial
 
 # torch first, pinned: an unpinned torch pulls a multi-GB CUDA build. TORCH_INDEX picks the wheel
 # index: empty uses pip's own configuration (here, the CPU build); elsewhere name PyTorch's CPU or
@@ -66,6 +66,12 @@ footage-trial: setup
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uwdepth.tools.bench --out reports
+
+# A few minutes on a CUDA GPU (docs/gpus.md): the step in fp32 and bf16, the paper configuration at
+# 640x480, the default pipeline with hardware=gpu at a tenth of its steps; reports/bench_gpu.md.
+# Without a GPU: one line, nothing written.
+gpu-check: $(VENV)/.installed-test
+	$(BIN)/python -m uwdepth.tools.gpu_check --out reports
 
 clean:
 	rm -rf data/raw data/splits data/cache data/models data/eval dvclive

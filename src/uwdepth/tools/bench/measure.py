@@ -71,12 +71,14 @@ def _both_losses(nets, batch: dict, model: ModelConfig, frame_ids, noise) -> tup
 
 
 def bench_training(model: ModelConfig, height: int, width: int, batch_size: int, rounds: int,
-                   probe: str | None = None) -> dict:
+                   probe: str | None = None, device: torch.device | None = None, bf16: bool | None = None) -> dict:
+    """The training step's speed against the reference's, on device (default: the pipeline's
+    choice) with bf16 autocast or not (default: the pipeline's, on GPU only)."""
     frame_ids = (0, -1, 1)
     from uwdepth.device import select_device
 
-    device = select_device("auto")
-    bf16 = device.type == "cuda"  # the pipeline's autocast on GPU
+    device = device or select_device("auto")
+    bf16 = device.type == "cuda" if bf16 is None else bf16
     torch.manual_seed(0)
     nets = build_networks(model)
     nets.depth.to(device, memory_format=torch.channels_last)  # as training runs them, on both sides

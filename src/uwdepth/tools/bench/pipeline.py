@@ -43,12 +43,13 @@ def bench_dvc(repo: Path) -> dict:
             "report_params_reran": reran}
 
 
-def timed_repro(workdir: Path, force: bool = False) -> dict:
-    """Run `dvc repro` in workdir, timing each stage from the "Running stage" lines."""
+def timed_repro(workdir: Path, force: bool = False, command: list[str] | None = None) -> dict:
+    """Run `dvc repro` (or command, e.g. a `dvc exp run`) in workdir, timing each stage from the
+    "Running stage" lines."""
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "TQDM_DISABLE": "1",
            "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}", "PYTHONPATH": str(workdir / "src")}
     start = time.perf_counter()
-    proc = subprocess.Popen(["dvc", "repro", *(["--force"] if force else [])], cwd=workdir, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(command or ["dvc", "repro", *(["--force"] if force else [])], cwd=workdir, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env)
     stages, current, began = {}, None, start
     for line in proc.stdout:
