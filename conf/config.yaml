@@ -88,7 +88,7 @@ train:
   log_every: ???
   device: ???                # auto | cpu | cuda
   threads: ???
-  workers: auto              # runs (seeds) of a stage trained side by side; auto: all at once on CPU, one on GPU
+  workers: auto              # runs (seeds) of a stage trained side by side; auto: all at once on CPU, one per visible GPU
   init_from: null            # a Monodepth2/DiffNet-format checkpoint folder
   validate: true             # every checkpoint_every steps: the val split's self-supervised loss, and
                              # AbsRel, RMSE and a1 where it has ground truth (curves val/*)

@@ -1,5 +1,6 @@
 # @package _global_
-# One CUDA GPU: bf16 autocast, one run at a time.
+# CUDA GPUs: bf16 autocast; train.workers auto trains one seed per visible GPU (docs/gpus.md).
+# hardware.nproc_per_node > 1 trains each run over that many GPUs through torchrun instead.
 train:
   device: cuda
   threads: null
