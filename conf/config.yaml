@@ -88,7 +88,7 @@ train:
   log_every: ???
   device: ???                # auto | cpu | cuda
   threads: ???
-  workers: auto              # runs (seeds) of a stage trained side by side; auto: all at once on CPU, one on GPU
+  workers: auto              # runs (seeds) of a stage trained side by side; auto: all at once on CPU, one per visible GPU
   init_from: null            # a Monodepth2/DiffNet-format checkpoint folder
   validate: true             # every checkpoint_every steps: the val split's self-supervised loss, and
                              # AbsRel, RMSE and a1 where it has ground truth (curves val/*)
@@ -171,3 +171,9 @@ eval:
 report:
   preview_frames: 4
   max_frame_gap: 6
+
+hardware:                    # GPUs beyond train.device and train.workers (docs/gpus.md)
+  nproc_per_node: 1          # > 1 (or nnodes > 1): each training run is one DDP run launched through torchrun,
+  nnodes: 1                  # train.batch_size the global batch split across the ranks, train.lr applied to it
+  rdzv_endpoint: null        # host:port where the nodes meet, when nnodes > 1
+  gpu_locks: null            # a folder all queued experiments see: each GPU stage takes one free GPU there
