@@ -2,7 +2,7 @@
 # profiles beside it compose params.yaml: `dvc exp run -S data=flsea -S model=paper -S hardware=gpu`
 # composes and runs (Hydra), `make params` writes params.yaml for `dvc repro`. Values marked ???
 # come from the profiles: data=synthetic|flsea|folder, model=small|paper, hardware=cpu|gpu,
-# profile=standard|quick (a smoke run in about 10 minutes); the
+# profile=standard|quick (a smoke run of the same stages); the
 # trained rows (ablations) from rows=claims|paper|full (a profile may choose them: data=folder trains full).
 defaults:
   - _self_
