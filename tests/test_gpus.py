@@ -23,14 +23,16 @@ from uwdepth.models.build import build_networks
 
 def record_where_it_ran(job: tuple) -> dict:
     """A worker's stand-in for a training run: note the seed, the process and the device it was shown
-    (one file per call), hold the worker a moment so that both workers take runs, and die outright
-    for the seed named to crash."""
+    (one file per call), wait until both workers have taken a run (a loaded machine may start the
+    second one late), and die outright for the seed named to crash."""
     run, folder, crash = job
     if run.seed == crash:
         os._exit(3)  # as a run killed by the system: no exception, no result
     seen = os.environ.get("CUDA_VISIBLE_DEVICES")
     (Path(folder) / f"s{run.seed}-{os.getpid()}-{time.monotonic_ns()}").write_text(seen)
-    time.sleep(0.3)
+    deadline = time.monotonic() + 120
+    while len({p.name.split("-")[1] for p in Path(folder).iterdir()}) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
     return {"seed": run.seed, "pid": os.getpid(), "gpu": seen}
 
 
