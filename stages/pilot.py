@@ -16,6 +16,7 @@ from uwdepth.data.cache import Cache
 from uwdepth.errors import ConfigError, run_cli
 from uwdepth.evaluation.learning_curve import choose_steps, pilot_setting, read_val_curves
 from uwdepth.evaluation.metrics import depth_metrics
+from uwdepth.gpus import claim_gpu
 from uwdepth.machine import describe_machine
 from uwdepth.method.runs import plan_stage, pretrained_init, train_ablation
 from uwdepth.method.train import RunConfig
@@ -47,6 +48,7 @@ def main(argv=None):
                                                       scale=scale, lr_step=cfg.steps),  # constant: no drop in the run
                                 checkpoint_every=cfg.val_every, validate=True, keep="last")
             for seed in cfg.seeds]
+    claim_gpu(params.hardware.gpu_locks)  # a queued experiment's GPU, as the train stages take theirs
     workers, threads, gpus = plan_stage(len(runs), params.train.device, params.hardware)
     summary = train_ablation("pilot", runs, cache, Path("data/pilot"), Path("data/checkpoints/pilot"),
                              REPORTS / "curves", REPORTS / "train.json", {s: pretrained_init(START, s) for s in cfg.seeds},

@@ -46,7 +46,7 @@ def imagenet_or_refuse(model, refuse: bool) -> str:
 
 def main(argv=None):
     params = load_params()
-    if hand_to_ranks(params.hardware, Path(__file__), [], "pretrain"):
+    if hand_to_ranks(params.hardware, Path(__file__), [], "pretrain", cuda=params.train.device == "cuda"):
         return
     cfg = params.pretrain
     cache = Cache("data/cache")

@@ -22,7 +22,8 @@ def main(argv=None):
     params = load_params()
     name = stage_row(args.ablation, "train")
     loss, augment = params.ablation(name)
-    if hand_to_ranks(params.hardware, Path(__file__), ["--ablation", name], f"train@{name}"):
+    if hand_to_ranks(params.hardware, Path(__file__), ["--ablation", name], f"train@{name}",
+                     cuda=params.train.device == "cuda"):
         return
     cache = Cache("data/cache")
     workers, threads, gpus = plan_stage(len(params.train.seeds), params.train.device, params.hardware,

@@ -35,7 +35,7 @@ def test_on_a_faked_gpu_it_measures_everything_and_names_the_card(tmp_path, caps
     finally:
         torch.set_num_threads(threads)
     text = (tmp_path / "bench_gpu.md").read_text()
-    assert text.startswith("# GPU check: NVIDIA Fake 80GB") and peaks == ["reset"]
+    assert text.startswith("# GPU check: torch's name (nvidia-smi: NVIDIA Fake 80GB, NVIDIA Fake 80GB)") and peaks == ["reset"]
     assert "default step, fp32 (64x32, batch 2)" in text and "default step, bf16 autocast" in text
     assert "paper configuration at 64x64, batch 1, bf16" in text and "peak 3072 MB" in text
     assert "5.0 min wall" in text and "- pretrain: 120" in text

@@ -185,3 +185,48 @@ def test_dvc_repro_trains_one_run_over_two_ranks_as_one_process_does(tmp_path):
         assert 0 < apart <= DDP_TOLERANCE * spread, stage
         half = update("half", stage)
         assert (update("ranked", stage) - half).norm() <= EXACT_TOLERANCE * half.norm(), stage
+
+
+def test_a_cpu_run_takes_gloo_even_where_cuda_is_there(monkeypatch):
+    from uwdepth.method import train as training
+
+    chosen = []
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(training.dist, "is_initialized", lambda: False)
+    monkeypatch.setattr(training.dist, "init_process_group", lambda backend: chosen.append(backend))
+    monkeypatch.setattr(training.dist, "get_rank", lambda: 0)
+    monkeypatch.setattr(training.dist, "get_world_size", lambda: 2)
+    for device in ("cpu", "cuda"):
+        training._distributed(torch.device(device))
+    assert chosen == ["gloo", "nccl"]
+
+
+def test_more_ranks_than_gpus_are_refused_before_launching(monkeypatch):
+    from uwdepth.method import launch
+
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0")
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    monkeypatch.setattr(launch, "launch_ranks", lambda *args: pytest.fail("launched"))
+    with pytest.raises(ConfigError, match=r"nproc_per_node = 2 ranks need a GPU each, this node shows 1 \(0\)"):
+        launch.hand_to_ranks(HardwareConfig(nproc_per_node=2), Path("stages/train.py"), [], "train@full", cuda=True)
+
+
+def test_ranks_that_cannot_meet_fail_in_one_line(monkeypatch):
+    from torch.distributed.elastic.rendezvous.api import RendezvousError
+    from torch.distributed.launcher import api
+
+    from uwdepth.method.launch import launch_ranks
+
+    def never_meet(config, command):
+        def run(*args):
+            raise RendezvousError("The node 'gpu02' did not join the rendezvous\nmore detail")
+        return run
+
+    monkeypatch.setattr(api, "elastic_launch", never_meet)
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # launch_ranks sets it for its ranks where unset
+    hardware = HardwareConfig(nproc_per_node=1, nnodes=2, rdzv_endpoint="gpu01:29500")
+    with pytest.raises(UwdepthError) as err:
+        launch_ranks(hardware, Path("stages/train.py"), [], "train@full", cores=2)
+    assert str(err.value) == ("train@full: the ranks could not meet at gpu01:29500 (RendezvousError: The node "
+                              "'gpu02' did not join the rendezvous); nothing was published")

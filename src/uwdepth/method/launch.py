@@ -20,8 +20,8 @@ from typing import Iterator
 
 from uwdepth.atomic import StagedOutputs, scratch_outputs, stage_outputs
 from uwdepth.config import HardwareConfig
-from uwdepth.errors import UwdepthError
-from uwdepth.gpus import claim_gpu
+from uwdepth.errors import ConfigError, UwdepthError
+from uwdepth.gpus import claim_gpu, visible_gpus
 
 
 def launched_world(environ: dict | None = None) -> int:
@@ -42,13 +42,19 @@ def needs_launch(hardware: HardwareConfig, environ: dict | None = None) -> bool:
     return hardware.ranks > 1 and launched_world(environ) == 1
 
 
-def hand_to_ranks(hardware: HardwareConfig, script: Path, script_args: list[str], run_id: str) -> bool:
+def hand_to_ranks(hardware: HardwareConfig, script: Path, script_args: list[str], run_id: str,
+                  cuda: bool = False) -> bool:
     """A training stage's first act after validating its params: claim a GPU of its own where
     hardware.gpu_locks asks for it, or launch the stage's ranks through torchrun where the settings
-    ask for several (see launch_ranks). True: the ranks have done the stage's work, nothing is left."""
+    ask for several (see launch_ranks); cuda: the runs train on GPUs, one per rank on this node.
+    True: the ranks have done the stage's work, nothing is left."""
     claim_gpu(hardware.gpu_locks)
     if not needs_launch(hardware):
         return False
+    gpus = visible_gpus()
+    if cuda and len(gpus) < hardware.nproc_per_node:
+        raise ConfigError(f"params.yaml: hardware.nproc_per_node = {hardware.nproc_per_node} ranks need a GPU each, "
+                          f"this node shows {len(gpus)} ({', '.join(gpus) or 'none'})")
     launch_ranks(hardware, script, script_args, run_id)
     return True
 
@@ -79,6 +85,7 @@ def launch_ranks(hardware: HardwareConfig, script: Path, script_args: list[str],
     UwdepthError naming it; the rank's own message is printed above it by the rank itself."""
     from torch.distributed import run as torchrun
     from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
+    from torch.distributed.elastic.rendezvous.api import RendezvousError
     from torch.distributed.launcher.api import elastic_launch
 
     cores = cores or len(os.sched_getaffinity(0)) or 1
@@ -92,3 +99,7 @@ def launch_ranks(hardware: HardwareConfig, script: Path, script_args: list[str],
         rank, failure = err.get_first_failure()
         raise UwdepthError(f"{run_id}: rank {rank} of {hardware.ranks} failed with exit code {failure.exitcode} "
                            "(its own error is above); nothing was published") from None
+    except (RendezvousError, RuntimeError, OSError) as err:  # a node that never came, a port in use
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise UwdepthError(f"{run_id}: the ranks could not meet at {hardware.rdzv_endpoint or 'a local port'} "
+                           f"({type(err).__name__}: {first}); nothing was published") from None

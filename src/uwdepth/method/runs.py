@@ -207,7 +207,7 @@ def _start_worker(threads: int, gpus) -> None:
     global _worker_gpu
     torch.set_num_threads(threads)
     if gpus is not None:
-        _worker_gpu = gpus.get_nowait()
+        _worker_gpu = gpus.get(timeout=120)  # put before the pool starts; the hand-over may lag
         os.environ["CUDA_VISIBLE_DEVICES"] = _worker_gpu
 
 

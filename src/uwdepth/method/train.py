@@ -237,11 +237,12 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
 
 
 # ---------------------------------------------------------------- the loop
-def _distributed() -> tuple[int, int]:
-    """(rank, world size) under torchrun; (0, 1) otherwise."""
+def _distributed(device: torch.device) -> tuple[int, int]:
+    """(rank, world size) under torchrun; (0, 1) otherwise. NCCL only for a CUDA run: it cannot
+    carry CPU tensors, so a CPU run on a host with GPUs takes gloo."""
     if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
         if not dist.is_initialized():
-            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         return dist.get_rank(), dist.get_world_size()
     return 0, 1
 
@@ -261,8 +262,8 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     networks: train these (e.g. to inspect them afterwards) instead of fresh ones.
     Returns a summary dict (final loss terms, last val scores, kept weights, frames/s, steps, resumed_from).
     """
-    rank, world = _distributed()
     device = select_device(run.device)
+    rank, world = _distributed(device)
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
         torch.cuda.set_device(device)  # NCCL's collectives run on the current device: this rank's own

@@ -45,9 +45,10 @@ def gpu_device() -> torch.device:
 
 
 def card_name() -> str:
-    """nvidia-smi's name of the first visible card, else torch's."""
+    """The measured card's name (cuda:0, as CUDA_VISIBLE_DEVICES orders them), with nvidia-smi's
+    names of every card on the host where it lists them."""
     names = [line.strip() for line in nvidia_smi("name").splitlines() if line.strip()]
-    return names[0] if names else torch.cuda.get_device_name(0)
+    return torch.cuda.get_device_name(0) + (f" (nvidia-smi: {', '.join(names)})" if names else "")
 
 
 def default_step(device: torch.device, rounds: int, size: tuple[int, int, int]) -> dict:
@@ -136,6 +137,7 @@ def main(argv=None) -> int:
                "default_step": {**default_step(device, args.rounds, DEFAULT_SIZE),
                                 "size": f"{DEFAULT_SIZE[1]}x{DEFAULT_SIZE[0]}, batch {DEFAULT_SIZE[2]}"},
                "paper_step": paper_step(device, max(2, args.rounds // 4), PAPER_SIZE)}
+    torch.cuda.empty_cache()  # the pipeline's own processes get the memory the steps above cached
     results["pipeline"] = pipeline_wall_time()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
