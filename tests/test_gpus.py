@@ -61,6 +61,20 @@ def test_a_worker_that_dies_fails_the_stage_in_one_line(tmp_path, capsys):
     assert "2" in err.split("seeds")[1].split("unfinished")[0] and "GPUs 0, 1" in err
 
 
+def test_a_worker_that_cannot_start_says_why_in_one_line(tmp_path, capfd):
+    """A worker whose set-up fails (here its thread count) is no kill: the stage says what failed,
+    in one line, and no worker prints a traceback (the pool's own report of a failing initializer)."""
+    jobs = [(types.SimpleNamespace(seed=s), tmp_path, None) for s in (0, 1)]
+
+    def stage(argv):
+        train_side_by_side(jobs, workers=2, threads=-1, job=record_where_it_ran)
+
+    assert run_cli(stage) == UwdepthError.exit_code
+    err = capfd.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: a training worker process could not start: ")
+    assert "Traceback" not in err and not list(tmp_path.iterdir())  # no run began
+
+
 CLAIM = """
 import os, pathlib, sys, time
 from uwdepth.errors import run_cli

@@ -102,3 +102,23 @@ def test_a_set_without_background_says_so_in_words():
     assert "none of the 120 test frames" in words
     assert background_line({"bg_error": float("nan")}, words) == words
     assert "BGerror 1.000" in background_line({"bg_error": 1.0, "bg_ratio": 0.2}, "background in 3 of 4 test frames")
+
+
+def test_average_scene_of_larger_maps_with_holes_is_not_pulled_near(tmp_path):
+    """The average-scene map of ground truth larger than the test frames: a hole (depth 0) next to a
+    5 m seabed must not drag the resized edge pixels below 5 m, and a pixel with depth in no frame
+    takes the map's mean."""
+    from uwdepth.data import layout
+    from uwdepth.evaluation.evaluate import mean_training_depth
+
+    frames = []
+    for k in range(2):
+        depth = np.full((40, 60), 5.0, np.float32)
+        depth[:, 7 + 20 * k: 19 + 20 * k] = 0.0  # a band without ground truth, elsewhere in each frame
+        depth[:8, :] = 0.0  # and a strip no frame has
+        layout.write_depth(tmp_path / f"{k}.tif", depth)
+        frames.append(layout.Frame("s", str(k), tmp_path / f"{k}.png", tmp_path / f"{k}.tif", None))
+    scene = layout.Scene("s", tmp_path, layout.Intrinsics(60, 40, 50.0, 50.0, 30.0, 20.0), frames)
+    mean = mean_training_depth([scene], ["s/0", "s/1"], (20, 30))
+    assert mean.shape == (20, 30)
+    assert np.allclose(mean, 5.0, atol=1e-4)

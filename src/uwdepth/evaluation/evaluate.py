@@ -165,7 +165,9 @@ def evaluate_priors(test: list[TestFrame], frames: np.ndarray, train_depth_mean:
 
 def mean_training_depth(scenes: list[layout.Scene], ids: list[str], shape: tuple[int, int], limit: int = 200) -> np.ndarray | None:
     """Per-pixel mean ground-truth depth of (up to `limit` evenly spaced) training frames,
-    over frames where the pixel has depth. Returns [H,W] or None without depth."""
+    over frames where the pixel has depth. Returns [H,W] or None without depth.
+    A map of another size is resized with its holes (depth 0) given no weight: the resized depth
+    over the resized share of pixels with depth, so a hole's edge is not averaged in as a near point."""
     frames = {f.id: f for s in scenes for f in s.frames}
     picked = [frames[i] for i in ids if frames[i].depth is not None]
     if not picked:
@@ -173,10 +175,10 @@ def mean_training_depth(scenes: list[layout.Scene], ids: list[str], shape: tuple
     total = np.zeros(shape, np.float64)
     count = np.zeros(shape, np.float64)
     for frame in picked[:: max(1, len(picked) // limit)]:
-        depth = resize_to(layout.read_depth(frame.depth), shape)
-        total += depth
-        count += depth > 0
-    mean = np.where(count > 0, total / np.maximum(count, 1), 0)
+        depth = layout.read_depth(frame.depth)
+        total += resize_to(depth, shape)  # holes are 0, so this is the valid pixels' weighted sum
+        count += resize_to((depth > 0).astype(np.float32), shape)
+    mean = np.divide(total, count, out=np.zeros(shape, np.float64), where=count > 0)
     fill = mean[mean > 0].mean() if (mean > 0).any() else 1.0
     return np.where(mean > 0, mean, fill).astype(np.float32)
 

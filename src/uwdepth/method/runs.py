@@ -14,6 +14,7 @@ import io
 import json
 import multiprocessing
 import os
+import queue
 import re
 import shutil
 from concurrent.futures import ProcessPoolExecutor
@@ -199,16 +200,31 @@ def _train_job(job: tuple) -> dict:
 
 
 _worker_gpu: str | None = None  # the GPU a side-by-side worker process took for itself
+_worker_unready: str | None = None  # why this worker could not set itself up, told by its first job
 
 
 def _start_worker(threads: int, gpus) -> None:
     """A pool worker's first act: its thread count and, on GPUs, one GPU of its own from the queue
-    of free ones (each worker takes one and keeps it for its life), before CUDA initialises."""
-    global _worker_gpu
-    torch.set_num_threads(threads)
-    if gpus is not None:
-        _worker_gpu = gpus.get(timeout=120)  # put before the pool starts; the hand-over may lag
-        os.environ["CUDA_VISIBLE_DEVICES"] = _worker_gpu
+    of free ones (each worker takes one and keeps it for its life), before CUDA initialises.
+    It never raises: a failing initializer breaks the pool with a traceback and a message that
+    reads as a kill, so the reason waits for the worker's first job (_run_job)."""
+    global _worker_gpu, _worker_unready
+    try:
+        torch.set_num_threads(threads)
+        if gpus is not None:
+            _worker_gpu = gpus.get(timeout=120)  # put before the pool starts; the hand-over may lag
+            os.environ["CUDA_VISIBLE_DEVICES"] = _worker_gpu
+    except queue.Empty:
+        _worker_unready = "no free GPU was handed to it within 120 s"
+    except Exception as exc:  # noqa: BLE001 - any reason is reported in one line by the job
+        _worker_unready = f"{type(exc).__name__}: {exc}"
+
+
+def _run_job(job: Callable[[tuple], dict], one: tuple) -> dict:
+    """A pool worker's job, refused in one line where the worker could not set itself up."""
+    if _worker_unready is not None:
+        raise UwdepthError(f"a training worker process could not start: {_worker_unready}")
+    return job(one)
 
 
 def train_side_by_side(jobs: list[tuple], workers: int = 1, threads: int | None = None,
@@ -230,9 +246,12 @@ def train_side_by_side(jobs: list[tuple], workers: int = 1, threads: int | None 
             free.put(gpu)
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
                              initargs=(threads or 1, free)) as pool:
-        futures = [pool.submit(job, one) for one in jobs]
+        futures = [pool.submit(_run_job, job, one) for one in jobs]
         try:
             return [future.result() for future in futures]
+        except UwdepthError:
+            pool.shutdown(cancel_futures=True)  # runs under way finish and keep their checkpoints
+            raise
         except BrokenProcessPool:
             unfinished = [one[0].seed for one, future in zip(jobs, futures) if future.exception() is not None]
             where = f" on GPUs {', '.join(gpus[:workers])}" if gpus is not None else ""
