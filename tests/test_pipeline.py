@@ -57,9 +57,12 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     assert yaml.safe_load((work / "params.yaml").read_text())["ablations"]["full"]["loss"]["alpha"] == 0.05
     ran = {line.split("'")[1] for line in rerun.splitlines() if line.startswith("Running stage")}
     assert ran == {"check_rows", "train@full", "evaluate@full", "report"}, ran  # check_rows: the rows' names, a second
-    steps = run_cmd(["dvc", "exp", "run", "-S", "train.steps=3", "-S", "train.workers=1", "-S", "train.seeds=[1]"], work)
+    # the rows' seeds are not the starts': one row's stage re-runs, and nothing above it (DVC runs
+    # every stale stage above a target, so one row shows it as well as all seven, in a quarter of the time)
+    steps = run_cmd(["dvc", "exp", "run", "train@full", "-S", "train.steps=3", "-S", "train.workers=1",
+                     "-S", "train.seeds=[1]"], work)
     ran = {line.split("'")[1] for line in steps.splitlines() if line.startswith("Running stage")}
-    assert "pretrain" not in ran and "preprocess" not in ran and "train@full" in ran, ran  # the rows' seeds: not the starts'
+    assert ran == {"train@full"}, ran
     summary = json.loads((work / "reports" / "train" / "full.json").read_text())
     assert list(summary["start"]) == ["s1"] and summary["start"]["s1"]["folder"].endswith("pretrain/s1")
     diff = run_cmd(["dvc", "metrics", "diff", "--all"], work)
