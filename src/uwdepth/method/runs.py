@@ -250,7 +250,9 @@ def train_side_by_side(jobs: list[tuple], workers: int = 1, threads: int | None 
         try:
             return [future.result() for future in futures]
         except UwdepthError:
-            pool.shutdown(cancel_futures=True)  # runs under way finish and keep their checkpoints
+            # no new run starts beyond the one each worker has already taken, which finishes (the
+            # pool cannot stop it) and keeps its checkpoints; then the stage fails
+            pool.shutdown(cancel_futures=True)
             raise
         except BrokenProcessPool:
             unfinished = [one[0].seed for one, future in zip(jobs, futures) if future.exception() is not None]
