@@ -12,6 +12,7 @@ from pathlib import Path
 from uwdepth.atomic import to_json
 from uwdepth.config import HomomorphicConfig, LossConfig, load_params, resolution_scale
 from uwdepth.data.cache import Cache
+from uwdepth.device import select_device
 from uwdepth.errors import ConfigError, run_cli
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.method.launch import hand_to_ranks, launched_rank, rank_outputs
@@ -46,7 +47,8 @@ def imagenet_or_refuse(model, refuse: bool) -> str:
 
 def main(argv=None):
     params = load_params()
-    if hand_to_ranks(params.hardware, Path(__file__), [], "pretrain", cuda=params.train.device == "cuda"):
+    if hand_to_ranks(params.hardware, Path(__file__), [], "pretrain",
+                     cuda=select_device(params.train.device).type == "cuda"):
         return
     cfg = params.pretrain
     cache = Cache("data/cache")

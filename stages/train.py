@@ -8,6 +8,7 @@ from pathlib import Path
 from uwdepth.config import load_params, resolution_scale, stage_row
 from uwdepth.data.augment import cutoff_span
 from uwdepth.data.cache import Cache
+from uwdepth.device import select_device
 from uwdepth.errors import run_cli
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.method.launch import hand_to_ranks, launched_rank
@@ -23,7 +24,7 @@ def main(argv=None):
     name = stage_row(args.ablation, "train")
     loss, augment = params.ablation(name)
     if hand_to_ranks(params.hardware, Path(__file__), ["--ablation", name], f"train@{name}",
-                     cuda=params.train.device == "cuda"):
+                     cuda=select_device(params.train.device).type == "cuda"):
         return
     cache = Cache("data/cache")
     workers, threads, gpus = plan_stage(len(params.train.seeds), params.train.device, params.hardware,
