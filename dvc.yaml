@@ -163,12 +163,15 @@ stages:
         - preprocess.reference_width
         - hardware.nproc_per_node   # as pretrain's
         - hardware.nnodes
-      outs:
-        - data/models/${key}
+      outs:                         # persist: DVC never deletes a path named after a row; the stage checks
+        - data/models/${key}:       # the name first and replaces its outputs whole (src/uwdepth/atomic.py)
+            persist: true
         - reports/train/${key}.json:
             cache: false
+            persist: true
         - reports/train/${key}:     # DVCLive curves and previews; `dvc plots show` overlays them (plots: below)
             cache: false
+            persist: true
 
   evaluate_priors:
     cmd: python stages/evaluate.py --priors
@@ -272,10 +275,12 @@ stages:
         - eval
         - train.seeds
         - train.device
-      outs:
-        - data/eval/${key}
+      outs:                         # persist: as train's
+        - data/eval/${key}:
+            persist: true
         - reports/eval/${key}.json:
             cache: false
+            persist: true
 
   train_uwnet:
     cmd: python stages/train_uwnet.py

@@ -34,16 +34,45 @@ def test_outputs_are_published_together_or_not_at_all(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old", "summary.json"]
 
 
-def test_stale_staging_siblings_of_a_killed_writer_are_removed_next_time(tmp_path):
-    (tmp_path / ".tmp-cache~abc123").mkdir()
-    (tmp_path / ".tmp-cache~abc123" / "frames.npy").write_bytes(b"half a file")
-    (tmp_path / ".tmp-metrics.json~x9").write_text("{")
-    (tmp_path / ".old-cache~zz").mkdir()
-    (tmp_path / ".tmp-cache_other~keep").mkdir()  # another output's sibling stays
+def _killed_writer(target: Path, old: bool = False) -> Path:
+    """The staging folder a writer of target left when it was killed (its lock gone with it)."""
+    folder, fd = atomic._make_staging(atomic.resolve_target(target))
+    (folder / atomic.NEW).mkdir()
+    (folder / atomic.NEW / "frames.npy").write_bytes(b"half a file")
+    if old:
+        (folder / atomic.OLD).mkdir()
+        (folder / atomic.OLD / "f.txt").write_text("old")
+    os.close(fd)
+    return folder
+
+
+def test_stale_staging_folders_of_a_killed_writer_are_removed_next_time(tmp_path):
+    _killed_writer(tmp_path / "cache")
+    _killed_writer(tmp_path / "metrics.json")
+    (tmp_path / ".tmp-cache~empty").mkdir()  # killed before its marker: empty, nothing to lose
+    _killed_writer(tmp_path / "cache_other")  # another output's folder stays
     with atomic.atomic_dir(tmp_path / "cache") as out:
         (out / "manifest.json").write_text("{}")
     atomic.atomic_write_json(tmp_path / "metrics.json", {})
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".tmp-cache_other~keep", "cache", "metrics.json"]
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".tmp-cache_other~")) == \
+        ["cache", "metrics.json"]
+    assert len(list(tmp_path.glob(".tmp-cache_other~*"))) == 1
+
+
+def test_a_lookalike_of_a_staging_folder_is_never_deleted(tmp_path, capsys):
+    """Named like a staging folder, but holding no marker that verifies: the user's, left alone."""
+    mine = tmp_path / ".tmp-out1~mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    forged = _killed_writer(tmp_path / "out1")
+    (forged / atomic.STAGING_MARKER).write_text('{"output": "out1", "token": "0000"}')  # not its folder's token
+    (forged / atomic.OLD).mkdir()
+    with atomic.atomic_dir(tmp_path / "out1") as out:
+        (out / "f").write_text("new")
+    assert (mine / "notes.txt").read_text() == "mine" and forged.exists()
+    err = capsys.readouterr().err
+    assert f"{mine}: named like a staging folder of out1, but has no .uwdepth-staging; left alone" in err
+    assert "is not one uwdepth wrote for out1" in err
 
 
 def test_modes_follow_the_umask(tmp_path):
@@ -103,13 +132,17 @@ def _outputs(root):
 KILLS = [(True, n) for n in range(1, 4)] + [(False, n) for n in range(1, 7)]  # 3 exchanges, or 6 renames
 
 
+def _fault_env(root: Path, **extra) -> dict:
+    return {**os.environ, atomic.FAULT_ROOT_ENV: str(root), **extra}
+
+
 @pytest.mark.parametrize("exchange, killed_after", KILLS)
 def test_a_publish_killed_at_any_rename_leaves_each_output_old_or_new(tmp_path, exchange, killed_after):
     """Three old outputs, three new ones, killed after any rename: with an exchange every output is old
     or new at once; with two renames an output may be missing until the next staging of its name puts
     the old copy back. Either way nothing half written is ever seen and nothing is left beside them."""
     _old_outputs(tmp_path)
-    env = {**os.environ, atomic.FAULT_ENV: str(killed_after)}
+    env = _fault_env(tmp_path, **{atomic.FAULT_ENV: str(killed_after)})
     env.pop(atomic.NO_EXCHANGE_ENV, None) if exchange else env.update({atomic.NO_EXCHANGE_ENV: "1"})
     result = subprocess.run([sys.executable, "-c", PUBLISHER, str(tmp_path)], env=env)
     assert result.returncode == 137
@@ -135,11 +168,11 @@ def test_a_failed_rename_puts_every_old_output_back(tmp_path, monkeypatch, excha
     (tmp_path / "c.json").write_text("old c")  # b has no old copy: it must not stay behind either
     real, calls = atomic._rename, []
 
-    def flaky(source, destination, exchange=False):
+    def flaky(source, destination, target, exchange=False):
         calls.append(destination)
         if len(calls) == fails_at:
             raise OSError(28, "No space left on device")
-        return real(source, destination, exchange)
+        return real(source, destination, target, exchange)
 
     monkeypatch.setattr(atomic, "_rename", flaky)
     with pytest.raises(OSError):
@@ -178,46 +211,47 @@ def test_an_output_that_becomes_a_link_while_it_is_built_is_not_replaced(tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["home", "shared"]
 
 
-def test_a_half_removed_old_copy_is_never_put_back(tmp_path):
-    """An old copy is renamed to a staging name before it is removed: a kill during the removal
-    leaves a leftover to clear, never half an old output that the next write would restore."""
-    old = tmp_path / ".old-out~abc"
-    old.mkdir()
-    (old / "w0").write_text("x")
+def test_a_half_removed_old_copy_is_never_put_back(tmp_path, monkeypatch):
+    """An old copy is renamed to trash before it is removed: a kill during the removal leaves a
+    leftover to clear, never half an old output that the next write would restore."""
+    folder = _killed_writer(tmp_path / "out", old=True)
     calls = []
-    real = atomic.shutil.rmtree
 
     def killed(path, ignore_errors=False):
         calls.append(Path(path).name)
         raise KeyboardInterrupt  # as if killed mid-removal
 
-    atomic.shutil.rmtree = killed
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            atomic._discard(old)
-    finally:
-        atomic.shutil.rmtree = real
-    assert calls == [".tmp-out~abc"]
+    monkeypatch.setattr(atomic.shutil, "rmtree", killed)
+    with pytest.raises(KeyboardInterrupt):
+        atomic._remove_staging(folder)
+    monkeypatch.undo()
+    assert calls == [atomic.TRASH] and (folder / atomic.STAGING_MARKER).exists()
     atomic.clear_stale(tmp_path / "out")
     assert not (tmp_path / "out").exists() and list(tmp_path.iterdir()) == []
 
 
+def test_an_old_copy_moved_aside_by_a_killed_writer_goes_back(tmp_path):
+    folder = _killed_writer(tmp_path / "out", old=True)  # killed between the two renames: no out
+    atomic.clear_stale(tmp_path / "out")
+    assert (tmp_path / "out" / "f.txt").read_text() == "old" and not folder.exists()
+
+
 def test_where_the_filesystem_has_no_locks_leftovers_stay_and_say_so(tmp_path, monkeypatch, capsys):
-    (tmp_path / ".tmp-out~abc").mkdir()
+    folder = _killed_writer(tmp_path / "out")
 
     def no_locks(fd, operation):
         raise OSError(9, "Bad file descriptor")  # NFS without write access to a folder's descriptor
 
     monkeypatch.setattr(atomic.fcntl, "flock", no_locks)
     atomic.clear_stale(tmp_path / "out")
-    assert (tmp_path / ".tmp-out~abc").exists()
+    assert folder.exists()
     assert "cannot tell (no file locks here)" in capsys.readouterr().err
 
 
 def test_another_outputs_leftovers_with_a_tilde_in_its_name_are_left_alone(tmp_path):
-    (tmp_path / ".old-x~1~abc").mkdir()  # a leftover of the output named x~1
+    leftover = _killed_writer(tmp_path / "x~1", old=True)  # a leftover of the output named x~1
     atomic.clear_stale(tmp_path / "x")
-    assert not (tmp_path / "x").exists() and (tmp_path / ".old-x~1~abc").exists()
+    assert not (tmp_path / "x").exists() and leftover.exists()
 
 
 STAGER = """
@@ -245,7 +279,7 @@ def test_a_live_writers_staging_is_never_cleared_and_a_dead_ones_is(tmp_path):
     first = _stager(target, "first", 60)
     atomic.clear_stale(target)
     staged = list(tmp_path.glob(".tmp-models~*"))
-    assert len(staged) == 1 and (staged[0] / "f.txt").read_text() == "first"
+    assert len(staged) == 1 and (staged[0] / atomic.NEW / "f.txt").read_text() == "first"
     first.kill()
     first.wait()
     with atomic.atomic_dir(target) as out:
@@ -264,16 +298,11 @@ def test_two_processes_publishing_into_one_folder_keep_each_others_outputs(tmp_p
     assert all((tmp_path / n / "f.txt").read_text() == n for n in ("baseline", "lvw", "lvw_aug"))
 
 
-def test_a_second_writer_of_an_output_being_replaced_is_refused_in_one_line(tmp_path, monkeypatch):
+def test_two_writers_of_one_output_leave_one_of_theirs_whole(tmp_path):
     target = tmp_path / "models"
-    target.mkdir()
-    fd = atomic._lock(target, wait=False)  # what a publisher holds on the old output while swapping
-    try:
-        with pytest.raises(atomic.UwdepthError, match="another process is replacing it"):
-            with atomic.atomic_dir(target) as out:
-                (out / "f.txt").write_text("x")
-    finally:
-        os.close(fd)
+    procs = [_stager(target, name, 0.5) for name in ("first", "second")]
+    assert all(p.wait() == 0 for p in procs)
+    assert (target / "f.txt").read_text() in ("first", "second")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["models"]
 
 
@@ -319,13 +348,12 @@ def test_planted_journals_and_leftovers_are_never_acted_on(tmp_path):
     atomic.atomic_write_text(out / "keep", "x")
     assert time.monotonic() - started < 10
     assert (victim / "keep" / "f").read_text() == "mine" and (out / "f.txt").read_text() == "new"
-    assert not (out.parent / ".tmp-out~fifo").exists()  # an abandoned leftover of ours, whatever it is
+    assert (out.parent / ".tmp-out~fifo").exists()  # not a folder uwdepth made: never removed
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="planting another user's file needs root")
 def test_another_users_leftover_is_left_alone(tmp_path):
-    planted = tmp_path / ".old-models~x"
-    planted.mkdir()
+    planted = _killed_writer(tmp_path / "models", old=True)
     (planted / "f").write_text("theirs")
     os.chown(planted, 12345, 12345)
     with atomic.atomic_dir(tmp_path / "models") as out:

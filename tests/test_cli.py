@@ -164,7 +164,7 @@ def test_the_warning_pattern_finds_what_python_prints():
 
 def test_predict_refuses_unknown_model(tmp_path):
     with pytest.raises(Exception, match="neither a model folder nor a trained ablation"):
-        cli.main(["predict", str(tmp_path), "--model", "nope", "--out", str(tmp_path / "o")])
+        cli.main(["predict", str(tmp_path), "--model", "nope", "--out", str(tmp_path.parent / f"{tmp_path.name}-o")])
 
 
 def test_sweep_points_from_exp_show_json(tmp_path):

@@ -627,11 +627,11 @@ def test_an_extraction_killed_at_any_step_leaves_the_old_copy_or_the_new(tmp_pat
     target.mkdir()
     (target / "old.txt").write_text("old")
     archive = _make_zip(tmp_path / "new.zip", {f"img{k:03d}.png": PAYLOAD for k in range(400)})
-    env = {**os.environ, atomic.FAULT_ENV: str(killed_after)}
+    env = {**os.environ, atomic.FAULT_ENV: str(killed_after), atomic.FAULT_ROOT_ENV: str(tmp_path)}
     env.update({atomic.NO_EXCHANGE_ENV: "1"} if not exchange else {})
     if killed_after == 0:
         proc = subprocess.Popen([sys.executable, "-c", EXTRACT, str(archive), str(target)], env=env)
-        while not list(tmp_path.glob(".tmp-raw~*/img*")):
+        while not list(tmp_path.glob(".tmp-raw~*/new/img*")):
             assert proc.poll() is None, "the extraction ended before it could be killed"
             time.sleep(0.001)
         proc.send_signal(signal.SIGKILL)

@@ -175,7 +175,8 @@ def test_a_publish_killed_between_two_renames_leaves_old_or_new(project, tmp_pat
         snapshot_old = tmp_path / f"old{killed_after}"
         snapshot(project, REPORT_OUTPUTS, snapshot_old)
         result = subprocess.run([sys.executable, "stages/report.py"], cwd=project,
-                                env={**env, atomic.FAULT_ENV: str(killed_after)}, capture_output=True)
+                                env={**env, atomic.FAULT_ENV: str(killed_after), atomic.FAULT_ROOT_ENV: str(project)},
+                                capture_output=True)
         assert result.returncode == 137
         for out in REPORT_OUTPUTS:
             atomic.clear_stale(project / out)
@@ -186,7 +187,8 @@ def test_a_publish_killed_between_two_renames_leaves_old_or_new(project, tmp_pat
     # Under dvc repro, which deletes the old outputs before the stage runs: killed after 3 of the
     # renames, the next `dvc repro` ends with the new outputs and a clean status.
     _mark_old(project)
-    killed = subprocess.run(["dvc", "repro", "-f", "-s", "report"], cwd=project, env={**env, atomic.FAULT_ENV: "3"},
+    faulty = {**env, atomic.FAULT_ENV: "3", atomic.FAULT_ROOT_ENV: str(project)}
+    killed = subprocess.run(["dvc", "repro", "-f", "-s", "report"], cwd=project, env=faulty,
                             capture_output=True)
     assert killed.returncode != 0
     run_cmd(["dvc", "repro", "report"], project, env_extra=ENV)

@@ -3,6 +3,7 @@ command did not write is deleted, and no row name reaches a shell."""
 
 import json
 import os
+import re
 import resource
 import struct
 import subprocess
@@ -103,6 +104,114 @@ def test_no_stage_command_interpolates_a_name():
 
 
 # ---------------------------------------------------------------- outputs never replace the user's files
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    """A model folder as training publishes it (random weights), for `uwdepth predict --model`."""
+    from uwdepth.config import ModelConfig
+    from uwdepth.models.build import build_networks, model_info
+
+    folder = tmp_path_factory.mktemp("published") / "model"
+    nets = build_networks(ModelConfig())
+    ckpt.save_weights(folder, nets.depth, nets.pose, model_info(ModelConfig(), 64, 96))
+    return folder
+
+
+# VmHWM, not ru_maxrss: Linux carries a forked child's ru_maxrss (the whole test process's) across exec
+PEAK_RSS = """import sys
+from uwdepth.tools.cli import entry
+sys.argv[0] = "uwdepth"
+try:
+    entry()
+finally:
+    peak = [line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM:")]
+    print("peak_kb", peak[0], file=sys.stderr)
+"""
+
+
+def _uwdepth(*args, cwd, env=None):
+    """The `uwdepth` command as a user types it (its entry point; with UWDEPTH_TEST_PEAK in env, run
+    so that its peak resident memory ends its stderr)."""
+    env = {**os.environ, **(env or {})}
+    command = [sys.executable, "-c", PEAK_RSS] if env.pop("UWDEPTH_TEST_PEAK", None) else \
+        [os.path.join(os.path.dirname(sys.executable), "uwdepth")]
+    return subprocess.run([*command, *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300, env=env)
+
+
+def _frames(folder):
+    folder.mkdir()
+    cv2.imwrite(str(folder / "f0.png"), np.full((64, 96, 3), 90, np.uint8))
+    return folder
+
+
+@pytest.mark.parametrize("out", ["nosuch/../mydata", "lnk/../nosuch/.."])
+def test_an_out_with_dot_dot_is_refused_and_a_killed_rerun_deletes_nothing(tmp_path, tiny_model, out):
+    """`--out nosuch/../mydata` reads as mydata to the text and as nothing to the OS; with a link on
+    the way (`lnk/../nosuch/..`), the working folder itself. Refused outright, also when the publish
+    fault hook would end the process right after its first rename, and on the rerun after it."""
+    work = tmp_path / "work"
+    (work / "mydata").mkdir(parents=True)
+    (work / "mydata" / "notes.txt").write_text("mine")
+    (work / "elsewhere").mkdir()
+    (work / "lnk").symlink_to(work / "elsewhere")
+    frames = _frames(tmp_path / "dive")
+    faulty = {"UWDEPTH_PUBLISH_FAULT": "1", "UWDEPTH_PUBLISH_FAULT_ROOT": str(tmp_path)}
+    for env in (faulty, {}):
+        result = _uwdepth("predict", frames, "--model", tiny_model, "--out", out, cwd=work, env=env)
+        assert result.returncode == 1 and "holds '..'" in result.stderr, result.stderr
+    assert (work / "mydata" / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in work.iterdir()) == ["elsewhere", "lnk", "mydata"]
+
+
+def test_a_folder_named_like_a_staging_folder_survives_predict(tmp_path, tiny_model):
+    """`.tmp-out1~mine` holds the user's notes and no marker of ours: `predict --out out1` leaves it
+    alone and says so, however often it runs."""
+    mine = tmp_path / ".tmp-out1~mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    frames = _frames(tmp_path / "dive")
+    for _ in range(2):
+        result = _uwdepth("predict", frames, "--model", tiny_model, "--out", "out1", cwd=tmp_path)
+        assert result.returncode == 0, result.stderr
+        assert "has no .uwdepth-staging; left alone" in result.stderr
+    assert (mine / "notes.txt").read_text() == "mine" and (tmp_path / "out1" / "depth" / "f0.png").exists()
+
+
+def test_out_inside_an_input_and_stray_fault_variables_change_nothing(tmp_path, tiny_model):
+    """`--out model/sub` would write inside the model it reads; a leaked UWDEPTH_PUBLISH_FAULT (no
+    test folder named beside it) must neither kill nor stall a publish."""
+    frames = _frames(tmp_path / "dive")
+    result = _uwdepth("predict", frames, "--model", tiny_model, "--out", tiny_model / "sub", cwd=tmp_path)
+    assert result.returncode == 1 and "lies inside the input" in result.stderr
+    for stray in ({"UWDEPTH_PUBLISH_FAULT": "1"},
+                  {"UWDEPTH_PUBLISH_FAULT": "pause:1", "UWDEPTH_PUBLISH_FAULT_ROOT": str(tiny_model)}):
+        result = _uwdepth("predict", frames, "--model", tiny_model, "--out", "out", cwd=tmp_path, env=stray)
+        assert result.returncode == 0, result.stderr
+
+
+def test_sweep_out_follows_the_marker_rules(tmp_path, monkeypatch):
+    """`uwdepth sweep --out` replaces only a folder uwdepth wrote, as predict's --out does."""
+    from uwdepth.tools import sweep
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sweep, "experiment_points", lambda param, row: [
+        {"value": 0.1, "abs_rel": 0.2, "rmse": 1.0, "bg_error": 1.0, "bg_ratio": 0.5}])
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "alpha_sweep.md").write_text("my notes")
+    for out, message in ((".", "working folder"), ("mine", "no .uwdepth-output")):
+        with pytest.raises(UwdepthError, match=message):
+            cli.main(["sweep", "--out", out])
+    assert (tmp_path / "mine" / "alpha_sweep.md").read_text() == "my notes"
+    for _ in range(2):  # a sweep folder uwdepth wrote is replaced
+        assert cli.main(["sweep", "--out", "sweeps"]) == 0
+    assert sorted(p.name for p in (tmp_path / "sweeps").iterdir()) == [
+        ".uwdepth-output", "alpha_sweep.csv", "alpha_sweep.md", "alpha_sweep.png"]
+
+
+def test_an_image_opencv_cannot_write_is_one_line(tmp_path):
+    with pytest.raises(UwdepthError, match="cannot write depth map"):
+        layout.write_depth(tmp_path / "depth.unknown-extension", np.zeros((4, 4), np.float32))
+
+
 def test_out_refuses_what_it_did_not_write(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     frames = tmp_path / "dive"
@@ -191,12 +300,72 @@ def test_an_image_declaring_too_many_pixels_is_refused_before_decoding(tmp_path)
 @pytest.mark.parametrize("ext", [".png", ".jpg", ".tif", ".bmp", ".ppm", ".pfm", ".webp", ".pam"])
 def test_every_format_opencv_reads_here_has_its_size_read_from_its_header(tmp_path, ext):
     real = tmp_path / f"real{ext}"
-    image = np.zeros((30, 40, 3), np.float32 if ext in (".pfm", ".tif") else np.uint8)
+    floats = ext in (".pfm", ".tif")
+    image = np.zeros((30, 40) if floats else (30, 40, 3), np.float32 if floats else np.uint8)  # a depth map, or colour
     assert cv2.imwrite(str(real), image)
     disguised = tmp_path / "frame.png"  # the name says nothing: the first bytes decide
     disguised.write_bytes(real.read_bytes())
     assert image_size(disguised) == (40, 30)
-    assert layout.decode_image(disguised, cv2.IMREAD_UNCHANGED).shape[:2] == (30, 40)
+    assert layout.decode_image(disguised, cv2.IMREAD_UNCHANGED, floats=floats).shape[:2] == (30, 40)
+
+
+@pytest.mark.parametrize("image, message", [
+    (np.zeros((30, 40, 3), np.float32), "declares 3 channels of 32-bit floats; expected one channel of floats"),
+    (np.zeros((30, 40), np.float64), None),  # a float64 depth map is read
+])
+def test_a_depth_map_of_float_colour_is_refused_before_decoding(tmp_path, image, message):
+    path = tmp_path / "depth.tif"
+    cv2.imwrite(str(path), image)
+    if message:
+        with pytest.raises(UwdepthError, match=message):
+            layout.read_depth(path)
+    else:
+        assert layout.read_depth(path).shape == (30, 40)
+
+
+def _deflate_tiff(path, width, height, dtype, rows_per_strip=500):
+    """A width x height RGBA TIFF of zeros in deflate strips: a few MB on disk, written without ever
+    holding the decoded image (and in strips small enough for OpenCV to decode it whole)."""
+    import zlib
+
+    bits, sample_format = np.dtype(dtype).itemsize * 8, 3 if np.dtype(dtype).kind == "f" else 1
+    strip = zlib.compress(bytes(width * rows_per_strip * 4 * bits // 8), 9)
+    strips = -(-height // rows_per_strip)
+    last = zlib.compress(bytes(width * (height - rows_per_strip * (strips - 1)) * 4 * bits // 8), 9)
+    tags = [(256, 4, 1, width), (257, 4, 1, height), (258, 3, 4, None), (259, 3, 1, 8), (262, 3, 1, 2),
+            (273, 4, strips, None), (277, 3, 1, 4), (278, 4, 1, rows_per_strip), (279, 4, strips, None),
+            (284, 3, 1, 1), (338, 3, 1, 2), (339, 3, 4, None)]
+    at = 8 + 2 + 12 * len(tags) + 4
+    extra = {258: at, 339: at + 8, 273: at + 16, 279: at + 16 + 4 * strips}  # lists, then the strips
+    data_at = at + 16 + 8 * strips
+    sizes = [len(strip)] * (strips - 1) + [len(last)]
+    offsets = [data_at + sum(sizes[:k]) for k in range(strips)]
+    entries = b"".join(struct.pack("<HHI", t, k, n) + (struct.pack("<I", extra[t]) if v is None else
+                                                        struct.pack("<HH", v, 0) if k == 3 else struct.pack("<I", v))
+                       for t, k, n, v in tags)
+    path.write_bytes(b"II*\x00" + struct.pack("<IH", 8, len(tags)) + entries + bytes(4)
+                     + struct.pack("<4H", *[bits] * 4) + struct.pack("<4H", *[sample_format] * 4)
+                     + struct.pack(f"<{strips}I", *offsets) + struct.pack(f"<{strips}I", *sizes)
+                     + strip * (strips - 1) + last)
+
+
+@pytest.mark.parametrize("dtype, message", [
+    (np.float64, r"declares 7000x7000x4 samples of 64 bits, 1568000000 bytes decoded, more than the cap of 200000000"),
+    (np.uint16, r"declares 7000x7000x4 samples of 16 bits, 392000000 bytes decoded, more than the cap of 200000000"),
+])
+def test_decoded_bytes_not_pixels_are_capped_in_bounded_memory(tmp_path, tiny_model, dtype, message):
+    """7000x7000 RGBA is under the pixel cap, but decodes to 1.6 GB as float64 and 392 MB as 16-bit:
+    refused from the header, through the command a user types, in well under 1.5 GB."""
+    frames = tmp_path / "dive"
+    frames.mkdir()
+    _deflate_tiff(frames / "f0.tif", 7000, 7000, dtype)
+    assert (frames / "f0.tif").stat().st_size < 5_000_000
+    peak = {"UWDEPTH_TEST_PEAK": "1"}
+    result = _uwdepth("predict", frames, "--model", tiny_model, "--out", tmp_path / "out", cwd=tmp_path, env=peak)
+    assert result.returncode == 1 and "f0.tif" in result.stderr
+    assert re.search(message, result.stderr), result.stderr
+    peak_kb = int(result.stderr.split("peak_kb ")[-1])
+    assert peak_kb < 1_500_000, peak_kb
 
 
 def _jpeg_after_metadata(width, height, metadata):
@@ -453,6 +622,49 @@ def test_a_row_name_that_leaves_its_folder_touches_nothing_through_dvc(tmp_path)
         assert "Running stage 'train@" not in result.stdout
         assert (work / "precious" / "f").read_text() == "mine"
         assert not (work / "data" / "models" / "baseline").exists()  # no row ran either
+
+
+@pytest.mark.parametrize("stage", ["train", "evaluate"])
+def test_dvc_repro_single_item_of_a_row_naming_a_tracked_folder_deletes_nothing(tmp_path, stage):
+    """A hand-edited params.yaml row `../../docs` and `dvc repro -s 'train@../../docs'`: DVC skips the
+    row check, but never deletes a path named after a row (persist), and the stage refuses the name
+    in one line before it writes anything."""
+    work, params = make_project(tmp_path)
+    (work / "docs").mkdir()
+    (work / "docs" / "results.md").write_text("the project's own page")
+    run_cmd(["git", "add", "docs"], work)
+    run_cmd(["git", "commit", "-qm", "docs"], work)
+    params["ablations"] = {"baseline": {}, "../../docs": {"loss": {"alpha": 0.1}}}
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    for dep in ("data/cache", "data/models/pretrain", "data/raw", "data/splits"):  # what DVC checks is there
+        (work / dep).mkdir(parents=True)
+        (work / dep / "stand-in").write_text("x")
+    (work / "data" / "rows-checked").write_text("x")
+    result = subprocess.run(["dvc", "repro", "-s", f"{stage}@../../docs"], cwd=work, capture_output=True, text=True,
+                            timeout=600, env={**os.environ, "DVC_NO_ANALYTICS": "1",
+                                              "PATH": f"{os.path.dirname(sys.executable)}:{os.environ['PATH']}"})
+    assert result.returncode != 0 and sum(line.startswith("error:") for line in result.stderr.splitlines()) <= 1
+    assert (work / "docs" / "results.md").read_text() == "the project's own page"
+    # train@ is refused by DVC's own lookup of ablations.../../docs, evaluate@ by the stage's check
+    assert ("is not a valid" if stage == "evaluate" else "are missing from 'params.yaml'") in result.stderr
+
+
+def test_a_row_name_dvc_could_misread_is_refused_by_the_composition_and_the_params_check(tmp_path):
+    from uwdepth.config import check_row_names
+    from uwdepth.tools import exp_run
+
+    for name in ("Full", "lvw-aug", "1row", "../../docs"):
+        with pytest.raises(ConfigError, match="is not a valid"):
+            load_params(_params_with(tmp_path, yaml.safe_dump({"ablations": {name: {}}})))
+        with pytest.raises(ConfigError, match="is not a valid row name"):
+            check_row_names({name: {}})
+    composed = tmp_path / "params.yaml"
+    composed.write_text(yaml.safe_dump({"ablations": {"../../docs": {}}}))
+    from dvc.exceptions import DvcException
+
+    with pytest.raises(DvcException, match="composed params.yaml: ablations entry '../../docs' is not a valid row"):
+        exp_run.refuse_bad_row_names(composed)
+    check_row_names({"corr_lvw": {}, "full": {}})
 
 
 @pytest.mark.slow

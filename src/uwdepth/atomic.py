@@ -1,21 +1,23 @@
-"""Outputs that are old or new, never half written: build each in a staging sibling, then swap it in.
+"""Outputs that are old or new, never half written, and leftovers removed only when they prove they are ours.
 
-A stage builds every output in a staging sibling (``.tmp-<name>~XXXX``) beside its target and
-swaps them all in once every one is complete (:func:`stage_outputs`).
+Every output is resolved once (:func:`resolve_target`) and that one path is used for every check and
+every rename. It is built in a staging folder beside it, ``.tmp-<name>~<token>/``, which first gets a
+marker (``.uwdepth-staging``: the output's name and the random token the folder is named with), locked
+by its writer, and then the output itself, ``new``. :func:`stage_outputs` publishes all of a stage's
+outputs once every one is complete:
 
-- An existing target and its staged copy trade places in one rename (Linux's RENAME_EXCHANGE), so a
-  reader, or a kill, finds the old output or the new one. Where the filesystem cannot exchange, the
-  old output moves aside (``.old-<name>~XXXX``) first; a kill between the two renames leaves the
-  target absent, and the next staging of that name puts the old copy back.
-- An error while swapping swaps back what was already swapped: the outputs are all old. After a kill
-  each output is old or new. Under ``dvc repro``, which deletes a stage's outputs before running it
-  and runs it again until its command finishes, that means: complete or absent.
-- Nothing read from a file decides what moves or goes. Leftovers are found by their target's own
-  name in its own folder, and one is touched only if this user owns it and no live process holds
-  its lock (an ``flock`` its writer takes on it at creation and keeps until it is published).
+- ``new`` and the target trade places in one rename (Linux's RENAME_EXCHANGE), so a reader, or a kill,
+  finds the old output or the new one. Where the filesystem cannot exchange two paths, the target
+  first moves into the staging folder as ``old``: a kill between the two renames leaves the target
+  absent, and the next writer of that output puts ``old`` back before it starts.
+- An error while publishing swaps back what was already swapped: the outputs are all old. Under
+  ``dvc repro``, which deletes a stage's outputs before running it and runs it again until its
+  command finishes, that means complete or absent.
+- A leftover staging folder of a killed writer is removed by the next writer of the same output only
+  if it proves it is ours: a folder this user owns, its marker a plain file naming that output and the
+  token the folder is named with, and no live process holding the marker's lock. Anything else with
+  such a name is left alone and named in a warning (an empty folder is removed: nothing is lost).
 - A target that is a symbolic link stays one: the output is published at the link's target.
-
-New files and folders get the modes the umask gives, like any other file the user writes.
 """
 
 from __future__ import annotations
@@ -25,174 +27,149 @@ import ctypes
 import errno
 import fcntl
 import glob
+import json
 import os
+import secrets
 import shutil
 import sys
 import tempfile
 from pathlib import Path
+from stat import S_ISREG
 from typing import Callable, Iterator
 
 from uwdepth.errors import UwdepthError
 from uwdepth.textfiles import to_json
 
-# '~' cannot occur in an ablation or scene name, so one output's staging siblings are never
-# mistaken for another's (".tmp-lvw~" vs ".tmp-lvw_aug~").
-STAGING, RETIRED = ".tmp-", ".old-"
-MARK = "~"
+# '~' cannot occur in an ablation or scene name, so one output's staging folders are never mistaken
+# for another's (".tmp-lvw~" vs ".tmp-lvw_aug~").
+STAGING, MARK = ".tmp-", "~"
+STAGING_MARKER = ".uwdepth-staging"
+NEW, OLD, TRASH = "new", "old", "trash"  # inside a staging folder
 
 # For tests: "<n>" ends the process right after the n-th rename of a publish, "pause:<n>" sleeps a
-# minute there (for a test that kills from outside); UWDEPTH_NO_EXCHANGE=1 takes the two-rename path.
-FAULT_ENV = "UWDEPTH_PUBLISH_FAULT"
+# minute there (for a test that kills from outside). It acts only on outputs inside the folder that
+# FAULT_ROOT_ENV names, so a stray variable in a user's environment does nothing.
+# UWDEPTH_NO_EXCHANGE=1 takes the two-rename path (safe anywhere: what filesystems without exchange get).
+FAULT_ENV, FAULT_ROOT_ENV = "UWDEPTH_PUBLISH_FAULT", "UWDEPTH_PUBLISH_FAULT_ROOT"
 NO_EXCHANGE_ENV = "UWDEPTH_NO_EXCHANGE"
 
 
-def _read_umask() -> int:
-    """The process umask, read once: from /proc where Linux shows it, else by setting it and putting
-    it straight back (at import, before any thread of ours could race with it)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("Umask:"):
-                return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+def resolve_target(target: str | Path) -> Path:
+    """The one path every check and rename of an output uses: its folder as the OS resolves it, plus
+    its own name; a target that is itself a link gives the link's target (the link stays)."""
+    path = Path(target).expanduser()
+    path = path if path.is_absolute() else Path.cwd() / path
+    if path.name in ("", ".", ".."):
+        raise UwdepthError(f"{target}: an output must be named by a file or folder name, not '{path.name or '/'}'")
+    where = Path(os.path.realpath(path.parent)) / path.name
+    return Path(os.path.realpath(where)) if where.is_symlink() else where
 
 
-UMASK = _read_umask()
+def _warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)
 
 
-def _follow_umask(path: Path) -> None:
-    """mkdtemp and mkstemp create 0700/0600; give staged outputs the modes of ordinary files."""
-    os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~UMASK)
+# ---------------------------------------------------------------- staging folders and their markers
+def _marker_text(where: Path, token: str) -> str:
+    return json.dumps({"output": where.name, "token": token})
 
 
-def _published_at(target: str | Path) -> Path:
-    """Where an output really goes: its absolute path, or a link's target (the link is kept)."""
-    target = Path(os.path.abspath(target))
-    return Path(os.path.realpath(target)) if target.is_symlink() else target
-
-
-NO_LOCKS = -1  # what _lock gives where the filesystem has no flock (some network filesystems)
-
-
-def _lock(path: Path, wait: bool) -> int | None:
-    """An open descriptor holding an exclusive flock on ``path`` itself (never a link's target);
-    NO_LOCKS where this filesystem cannot lock; None where a live process holds it, or it is a
-    link or gone."""
-    try:  # a file opened for writing, where it can be: network filesystems lock through write locks
-        fd = os.open(path, (os.O_RDWR if os.path.isfile(path) else os.O_RDONLY) | os.O_NOFOLLOW | os.O_NONBLOCK)
-    except OSError:
-        try:
-            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
-        except OSError:
-            return None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
-    except BlockingIOError:
-        os.close(fd)
-        return None
-    except OSError:
-        os.close(fd)
-        return NO_LOCKS
-    try:
-        held, named = os.fstat(fd), os.stat(path, follow_symlinks=False)
-        if (held.st_dev, held.st_ino) == (named.st_dev, named.st_ino):  # not removed before the lock
-            return fd
-    except OSError:
-        pass
-    os.close(fd)
-    return None
-
-
-def _unlock(fd: int | None) -> None:
-    if fd is not None and fd >= 0:
-        os.close(fd)
-
-
-def _sibling(target: Path, prefix: str, make: Callable[[str, Path], str]) -> tuple[Path, int]:
-    """A new entry beside ``target`` named ``<prefix><name>~XXXX``, made by ``make(prefix, folder)``
-    and locked by this process; a name a cleaner removed before the lock was taken is replaced."""
+def _make_staging(where: Path) -> tuple[Path, int]:
+    """A new staging folder beside ``where`` and an open descriptor locking its marker."""
     for _ in range(100):
-        path = Path(make(f"{prefix}{target.name}{MARK}", target.parent))
-        fd = _lock(path, wait=True)
-        if fd is not None:
-            _follow_umask(path)
-            return path, fd
-        _discard(path)  # where it is still there, never published: it is this process's own
-    raise UwdepthError(f"{target}: could not create a staging copy beside it")
+        token = secrets.token_hex(8)
+        folder = where.parent / f"{STAGING}{where.name}{MARK}{token}"
+        try:
+            os.mkdir(folder)
+        except FileExistsError:
+            continue
+        try:
+            fd = os.open(folder / STAGING_MARKER, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+        except FileNotFoundError:  # another writer's tidying took the folder while it was still empty
+            continue
+        with contextlib.suppress(OSError):  # a filesystem without locks: leftovers then stay (clear_stale)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.write(fd, _marker_text(where, token).encode())
+        return folder, fd
+    raise UwdepthError(f"{where}: could not create a staging folder beside it")
 
 
-def _abandoned(path: Path) -> int | None:
-    """A lock on a leftover that this user owns and no live process holds, else None."""
-    fd = _lock(path, wait=False)
-    if fd == NO_LOCKS:  # without locks a live writer's copy cannot be told from a dead one's: leave it
-        print(f"warning: {path}: left by an earlier writer, or in use: this filesystem cannot tell (no file "
-              "locks here); remove it yourself once no uwdepth command runs", file=sys.stderr)
+def _claim_leftover(folder: Path, where: Path) -> int | None:
+    """A lock on ``folder``'s marker where the folder proves it is an abandoned staging folder of
+    ``where``, else None (with a warning, unless a live writer holds it)."""
+    token = folder.name[len(STAGING + where.name + MARK):]
+    if folder.is_symlink() or not folder.is_dir():
+        _warn(f"{folder}: named like a staging folder of {where.name}, but not a folder uwdepth made; left alone")
         return None
-    if fd is not None and os.fstat(fd).st_uid != os.geteuid():
-        _unlock(fd)
+    try:
+        fd = os.open(folder / STAGING_MARKER, os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:
+        _warn(f"{folder}: named like a staging folder of {where.name}, but has no {STAGING_MARKER}; left alone")
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:  # a live writer's
+        os.close(fd)
+        return None
+    except OSError:
+        os.close(fd)
+        _warn(f"{folder}: left by an earlier writer, or in use: this filesystem cannot tell (no file locks "
+              "here); remove it yourself once no uwdepth command runs")
+        return None
+    marker = os.fstat(fd)
+    if not S_ISREG(marker.st_mode) or marker.st_uid != os.geteuid() or folder.stat().st_uid != os.geteuid() \
+            or marker.st_size > 4096 or os.read(fd, 4096).decode("utf-8", "replace") != _marker_text(where, token):
+        os.close(fd)
+        _warn(f"{folder}: its {STAGING_MARKER} is not one uwdepth wrote for {where.name}, or another user's; "
+              "left alone")
         return None
     return fd
 
 
-def _modified(path: Path) -> float:
-    try:
-        return path.lstat().st_mtime
-    except OSError:  # removed meanwhile by another writer's tidying
-        return 0.0
+def _remove_staging(folder: Path) -> None:
+    """Remove a staging folder of ours. What it holds goes first, an old copy renamed to ``trash``
+    before that, so a kill meanwhile leaves a marked folder to clear, never half an old output to
+    put back (only ``old`` is ever put back; an exchanged old copy is at ``new``, beside a target)."""
+    if os.path.lexists(folder / OLD):
+        os.rename(folder / OLD, folder / TRASH)
+    for name in (TRASH, NEW):
+        path = folder / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        elif os.path.lexists(path):
+            path.unlink()
+    (folder / STAGING_MARKER).unlink(missing_ok=True)
+    with contextlib.suppress(OSError):
+        folder.rmdir()
 
 
 def clear_stale(target: str | Path) -> None:
     """Tidy what killed writers of ``target`` left beside it: an old copy moved aside goes back where
-    the target is missing (a kill between the two renames of a swap); other leftovers are removed."""
-    target = _published_at(target)
-    if not target.parent.is_dir():
+    the target is missing (a kill between the two renames of a swap); the rest of a staging folder
+    that proves it is ours is removed; anything else is left alone."""
+    where = resolve_target(target)
+    if not where.parent.is_dir():
         return
-    for prefix in (RETIRED, STAGING):
-        stem = prefix + target.name + MARK
-        leftovers = [p for p in target.parent.glob(f"{glob.escape(stem)}*") if MARK not in p.name[len(stem):]]
-        for leftover in sorted(leftovers, key=_modified, reverse=True):  # not another output's (x~1)
-            fd = _abandoned(leftover)
-            if fd is None:
-                continue
-            try:
-                if prefix == RETIRED and not os.path.lexists(target):
-                    os.rename(leftover, target)
-                    _fsync(target.parent)
-                else:
-                    _discard(leftover)
-            finally:
-                _unlock(fd)
-
-
-def _make_dir(prefix: str, folder: Path) -> str:
-    return tempfile.mkdtemp(prefix=prefix, dir=folder)
-
-
-def _make_file(prefix: str, folder: Path) -> str:
-    fd, name = tempfile.mkstemp(prefix=prefix, dir=folder)
-    os.close(fd)
-    return name
-
-
-def _discard(path: Path) -> None:
-    """Remove path. An old copy (.old-) is first renamed to a staging name (.tmp-): a kill while it is
-    being removed then leaves a leftover to clear, never half an old output to put back."""
-    if path.name.startswith(RETIRED) and os.path.lexists(path):
-        doomed = path.with_name(STAGING + path.name[len(RETIRED):])
+    stem = STAGING + where.name + MARK
+    for folder in where.parent.glob(f"{glob.escape(stem)}*"):
+        if MARK in folder.name[len(stem):]:  # another output's (x~1)
+            continue
+        with contextlib.suppress(OSError):  # an empty folder: a writer killed before its marker
+            folder.rmdir()
+            continue
+        fd = _claim_leftover(folder, where)
+        if fd is None:
+            continue
         try:
-            os.rename(path, doomed)
-            path = doomed
-        except OSError:
-            pass
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path, ignore_errors=True)
-    else:
-        path.unlink(missing_ok=True)
+            if not os.path.lexists(where) and os.path.lexists(folder / OLD):
+                os.rename(folder / OLD, where)
+                _fsync(where.parent)
+            _remove_staging(folder)
+        finally:
+            os.close(fd)
 
 
+# ---------------------------------------------------------------- renames
 def _fsync(path: Path) -> None:
     """Flush a file, or a folder's entries, to disk."""
     fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0))
@@ -216,8 +193,9 @@ def _fsync_tree(path: Path) -> None:
 _renames = 0  # renames of the publish in progress, for FAULT_ENV
 
 
-def _rename(source: Path, destination: Path, exchange: bool = False) -> bool:
-    """One rename (``exchange``: swap the two, returning False where the filesystem cannot)."""
+def _rename(source: Path, destination: Path, target: Path, exchange: bool = False) -> bool:
+    """One rename of a publish of ``target`` (``exchange``: swap the two, returning False where the
+    filesystem cannot)."""
     global _renames
     if exchange:
         if not _exchange(source, destination):
@@ -225,8 +203,9 @@ def _rename(source: Path, destination: Path, exchange: bool = False) -> bool:
     else:
         os.rename(source, destination)
     _renames += 1
-    plan = os.environ.get(FAULT_ENV, "")
-    if plan.removeprefix("pause:") == str(_renames):
+    plan, root = os.environ.get(FAULT_ENV, ""), os.environ.get(FAULT_ROOT_ENV, "")
+    if plan and root and Path(os.path.realpath(root)) in target.parents \
+            and plan.removeprefix("pause:") == str(_renames):
         if plan.startswith("pause:"):
             import time
 
@@ -256,98 +235,64 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), str(a), None, str(b))
 
 
-def _swap_in(staged: Path, target: Path) -> Path | None:
-    """Put ``staged`` at ``target``; returns where the previous output now is (None: there was none)."""
+def _swap_in(folder: Path, target: Path) -> Path | None:
+    """Put ``folder``'s new output at ``target``; returns where the previous one now is, inside
+    ``folder`` (None: there was none)."""
     if not os.path.lexists(target):
-        _rename(staged, target)
+        _rename(folder / NEW, target, target)
         return None
-    if _rename(staged, target, exchange=True):
-        return staged
-    retired = target.parent / f"{RETIRED}{target.name}{MARK}{os.urandom(6).hex()}"
-    _rename(target, retired)
+    if _rename(folder / NEW, target, target, exchange=True):
+        return folder / NEW
+    _rename(target, folder / OLD, target)
     try:
-        _rename(staged, target)
+        _rename(folder / NEW, target, target)
     except BaseException:
-        os.rename(retired, target)
+        os.rename(folder / OLD, target)
         raise
-    return retired
+    return folder / OLD
 
 
-def publish(moves: dict[Path, Path], vet_old: Callable[[Path, Path], None] | None = None) -> None:
-    """Swap every staged path (value) in at its target (key, where it was staged beside it): all of
-    them, or (on an error) none. Every staged copy is flushed to disk first, every target folder after.
-    vet_old(target, old copy) may raise to refuse discarding what a target held: all go back."""
-    global _renames
-    moves = {Path(os.path.abspath(t)): Path(os.path.abspath(s)) for t, s in moves.items()}
-    for staged in moves.values():
-        _fsync_tree(staged)
-    _renames, swapped, held = 0, [], []
-    try:
-        for target, staged in moves.items():
-            if staged.parent != target.parent:
-                raise ValueError(f"{staged} was not staged beside {target}")
-            if os.path.islink(target):  # never swap through a link that appeared while the output was built
-                raise UwdepthError(f"{target}: became a link while it was being written; nothing replaced")
-            if os.path.lexists(target):
-                held.append(_lock_old(target))  # so that no cleaner takes it once aside
-            swapped.append((target, _swap_in(staged, target)))
-        for folder in {t.parent for t in moves}:
-            _fsync(folder)
-        for target, previous in swapped:
-            if vet_old is not None and previous is not None:
-                vet_old(target, previous)
-    except BaseException:
-        for target, previous in reversed(swapped):
-            if previous is None:
-                _discard(target)
-            else:
-                _discard(_swap_in(previous, target))
-        raise
-    finally:
-        for fd in held:
-            _unlock(fd)
-    for _, previous in swapped:
-        if previous is not None:
-            _discard(previous)
+def _swap_back(folder: Path, target: Path, old: Path | None) -> None:
+    """Undo :func:`_swap_in`: the previous output back at ``target``, the new one in ``folder``."""
+    if old is None:
+        os.rename(target, folder / NEW)
+    elif old.name == NEW:
+        _exchange(old, target)
+    else:
+        os.rename(target, folder / NEW)
+        os.rename(old, target)
 
 
-def _lock_old(target: Path) -> int | None:
-    fd = _lock(target, wait=False)
-    if fd is not None:
-        return fd
-    if os.access(target, os.R_OK, follow_symlinks=False):
-        raise UwdepthError(f"{target}: another process is replacing it; try again when it is done")
-    raise UwdepthError(f"{target}: cannot open it to replace it (permissions)")
-
-
+# ---------------------------------------------------------------- a stage's outputs
 class StagedOutputs:
     """The outputs of one stage, staged beside their targets and published together.
 
     ``dir(target)`` gives an empty staging folder, ``file(target)`` a staging file path;
     ``write_json`` and ``write_text`` stage small files. Nothing reaches a target until
-    :func:`stage_outputs` publishes every staged output at the end of its block.
+    :meth:`publish` swaps every staged output in (:func:`stage_outputs` does at the end of its block).
+    ``vet_old(target, old copy)`` may raise to refuse discarding what a target held: all go back.
     """
 
     def __init__(self, vet_old: Callable[[Path, Path], None] | None = None) -> None:
-        self._staged: dict[Path, Path] = {}
-        self._locks: list[int] = []
+        self._staged: dict[Path, tuple[Path, int]] = {}  # target -> (staging folder, marker lock)
         self._vet_old = vet_old
 
-    def _claim(self, target: str | Path, make) -> Path:
-        where = _published_at(target)
+    def _claim(self, target: str | Path, is_dir: bool) -> Path:
+        where = resolve_target(target)
         if where in self._staged:
             raise ValueError(f"{target} is staged twice")
         where.parent.mkdir(parents=True, exist_ok=True)
         clear_stale(where)
-        self._staged[where], fd = _sibling(where, STAGING, make)
-        self._locks.append(fd)
-        return self._staged[where]
+        self._staged[where] = _make_staging(where)
+        payload = self._staged[where][0] / NEW
+        payload.mkdir() if is_dir else payload.touch(exist_ok=False)
+        return payload
 
     def dir(self, target: str | Path) -> Path:
-        return self._claim(target, _make_dir)
+        return self._claim(target, is_dir=True)
 
     def file(self, target: str | Path) -> Path:
-        return self._claim(target, _make_file)
+        return self._claim(target, is_dir=False)
 
     def write_text(self, target: str | Path, text: str) -> None:
         self.file(target).write_text(text)
@@ -356,24 +301,37 @@ class StagedOutputs:
         self.write_text(target, to_json(data))
 
     def publish(self) -> None:
+        """Swap every staged output in: all of them, or (on an error) none. Every staged copy is
+        flushed to disk first, every target folder after."""
+        global _renames
+        _renames, swapped = 0, []
         try:
-            publish(self._staged, self._vet_old)
+            for folder, _ in self._staged.values():
+                _fsync_tree(folder / NEW)
+            for target, (folder, _) in self._staged.items():
+                if os.path.islink(target):  # never swap through a link that appeared while the output was built
+                    raise UwdepthError(f"{target}: became a link while it was being written; nothing replaced")
+                swapped.append((target, folder, _swap_in(folder, target)))
+            for folder in {t.parent for t in self._staged}:
+                _fsync(folder)
+            for target, folder, old in swapped:
+                if self._vet_old is not None and old is not None:
+                    self._vet_old(target, old)
         except BaseException:
+            for target, folder, old in reversed(swapped):
+                _swap_back(folder, target, old)
             self.discard()
             raise
-        self._staged.clear()
-        self._unlock()
+        self.discard()
 
     def discard(self) -> None:
-        for staged in self._staged.values():
-            _discard(staged)
+        """Remove every staging folder (after a publish, with the old copies in them)."""
+        for folder, fd in self._staged.values():
+            try:
+                _remove_staging(folder)
+            finally:
+                os.close(fd)
         self._staged.clear()
-        self._unlock()
-
-    def _unlock(self) -> None:
-        for fd in self._locks:
-            _unlock(fd)
-        self._locks.clear()
 
 
 class ScratchOutputs(StagedOutputs):
@@ -383,19 +341,22 @@ class ScratchOutputs(StagedOutputs):
     def __init__(self) -> None:
         super().__init__()
         self._root = Path(tempfile.mkdtemp(prefix="uwdepth-scratch-"))
+        self._paths: set[str] = set()
 
-    def _claim(self, target: str | Path, make) -> Path:
-        if target in self._staged:
+    def _claim(self, target: str | Path, is_dir: bool) -> Path:
+        if str(target) in self._paths:
             raise ValueError(f"{target} is staged twice")
-        self._staged[target] = Path(make(f"{Path(target).name}{MARK}", self._root))
-        return self._staged[target]
+        self._paths.add(str(target))
+        path = Path(tempfile.mkdtemp(dir=self._root)) / Path(target).name
+        path.mkdir() if is_dir else path.touch()
+        return path
 
     def publish(self) -> None:
         self.discard()
 
     def discard(self) -> None:
         shutil.rmtree(self._root, ignore_errors=True)
-        self._staged.clear()
+        self._paths.clear()
 
 
 @contextlib.contextmanager
@@ -411,7 +372,7 @@ def scratch_outputs() -> Iterator[ScratchOutputs]:
 @contextlib.contextmanager
 def stage_outputs(vet_old: Callable[[Path, Path], None] | None = None) -> Iterator[StagedOutputs]:
     """Stage outputs inside the block; publish all of them if it succeeds, discard all if not
-    (vet_old: see :func:`publish`)."""
+    (vet_old: see :class:`StagedOutputs`)."""
     outputs = StagedOutputs(vet_old)
     try:
         yield outputs
@@ -435,7 +396,7 @@ def atomic_write_with(path: str | Path, write: Callable[[Path], object]) -> None
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a staging sibling and a rename."""
+    """Write ``data`` to ``path`` through a staging file and a rename."""
     atomic_write_with(path, lambda tmp: tmp.write_bytes(data))
 
 

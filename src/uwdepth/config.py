@@ -35,6 +35,8 @@ def _listed(*values, **extra):
 # Ablation and scene names go into shell commands, stage names and file paths; a leading '-'
 # would read as a command-line flag.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
+# A row's name also names its DVC stages (train@<row>) and their outputs: lower case, a letter first.
+ROW_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 # Names the pipeline's own outputs already use beside the ablations' (data/models/<name>, data/eval/<name>).
 MAX_NAME_LENGTH = 64  # names become folder names and stage names
 RESERVED_NAMES = frozenset({"pretrain", "start", "uwnet", "priors"})
@@ -317,7 +319,7 @@ class Params:
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # The rows are the experiment, not a default: conf/rows/ lists them, and nothing here repeats them.
-    ablations: dict[str, AblationRow] = field(default_factory=dict, metadata={"names": True})
+    ablations: dict[str, AblationRow] = field(default_factory=dict, metadata={"names": "rows"})
     uwnet: UwnetConfig = field(default_factory=UwnetConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
@@ -392,7 +394,7 @@ def _convert(tp, value, key: str, meta: dict):
         _, item_tp = typing.get_args(tp)
         if meta.get("names"):
             for k in value:
-                _check_name(k, f"{key} entry")
+                _check_name(k, f"{key} entry", ROW_PATTERN if meta["names"] == "rows" else NAME_PATTERN)
                 if k in RESERVED_NAMES:
                     raise ConfigError(f"params.yaml: {key} entry {k!r} is a name the pipeline uses for its own "
                                       f"outputs ({', '.join(sorted(RESERVED_NAMES))}); choose another")
@@ -439,10 +441,19 @@ def _convert_union(tp, value, key: str, meta: dict, bad: ConfigError):
     raise bad from last
 
 
-def _check_name(name, key: str) -> None:
-    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-        raise ConfigError(f"params.yaml: {key} {_shorten(repr(name))} is not a valid name (letters, digits, '_' and "
-                          "'-' only)")
+def check_row_names(ablations, source: str = "params.yaml") -> None:
+    """Refuse (ConfigError, one line) a row name DVC must never put into a stage name or an output path."""
+    for name in ablations or {}:
+        if not isinstance(name, str) or not ROW_PATTERN.fullmatch(name):
+            raise ConfigError(f"{source}: ablations entry {_shorten(repr(name))} is not a valid row name (lower-case "
+                              "letters, digits and '_', a letter first)")
+
+
+def _check_name(name, key: str, pattern: re.Pattern = NAME_PATTERN) -> None:
+    if not isinstance(name, str) or not pattern.fullmatch(name):
+        allowed = "lower-case letters, digits and '_', a letter first" if pattern is ROW_PATTERN else \
+            "letters, digits, '_' and '-' only"
+        raise ConfigError(f"params.yaml: {key} {_shorten(repr(name))} is not a valid name ({allowed})")
     if len(name) > MAX_NAME_LENGTH:
         raise ConfigError(f"params.yaml: {key} {_shorten(repr(name))} is {len(name)} characters long; names may "
                           f"have at most {MAX_NAME_LENGTH}")

@@ -1,5 +1,5 @@
-"""An image's size from its own header, read before decoding: a few hundred bytes of a PNG or a TIFF
-can declare a frame that decodes to gigabytes, so readers check the pixel count first.
+"""An image's size and samples from its own header, read before decoding: a few hundred bytes of a PNG
+or a TIFF can declare a frame that decodes to gigabytes, so readers check what it decodes to first.
 
 The format is told by the file's first bytes, as OpenCV tells it when decoding, never by its name:
 PNG, JPEG, TIFF and BigTIFF, BMP, the PNM family with PAM and PFM, and WebP. Anything else, or a
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
@@ -22,38 +23,68 @@ _TIFF_KINDS = {3: "H", 4: "I", 16: "Q"}  # SHORT, LONG, LONG8: the types a width
 FORMATS = "PNG, JPEG, TIFF, BigTIFF, BMP, PNM/PAM/PFM or WebP"
 
 
-def image_size(path: str | Path) -> tuple[int, int] | None:
-    """(width, height) declared by the file's header, or None when no header of a known format
-    declares it."""
+@dataclass(frozen=True)
+class ImageHeader:
+    """What a header declares: the size, the samples per pixel (channels) and each sample's width in
+    bits; ``floating`` for floating-point samples."""
+
+    width: int
+    height: int
+    channels: int = 3
+    bits: int = 8
+    floating: bool = False
+
+    @property
+    def decoded_bytes(self) -> int:
+        """What the samples take once decoded (a sample of under 8 bits decodes to a byte)."""
+        return self.width * self.height * self.channels * max(1, (self.bits + 7) // 8)
+
+
+def image_header(path: str | Path) -> ImageHeader | None:
+    """The header of the file's format, or None when no header of a known format declares a size."""
     with open(path, "rb") as handle:
         head = handle.read(64)
         try:
-            return _size(handle, head)
-        except (struct.error, ValueError, OverflowError):  # a header cut short or out of range
+            return _header(handle, head)
+        except (struct.error, ValueError, OverflowError, IndexError):  # a header cut short or out of range
             return None
 
 
-def _size(handle: BinaryIO, head: bytes) -> tuple[int, int] | None:
+def image_size(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) declared by the file's header, or None when no header of a known format
+    declares it."""
+    header = image_header(path)
+    return None if header is None else (header.width, header.height)
+
+
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # colour type: grey, RGB, palette (decodes to RGB), grey+alpha, RGBA
+
+
+def _header(handle: BinaryIO, head: bytes) -> ImageHeader | None:
     if head.startswith(b"\x89PNG\r\n\x1a\n") and head[12:16] == b"IHDR":
-        return struct.unpack(">II", head[16:24])
+        width, height, bits, colour = struct.unpack(">IIBB", head[16:26])
+        return ImageHeader(width, height, _PNG_CHANNELS.get(colour, 4), bits)
     if head.startswith(b"\xff\xd8"):
-        return _jpeg_size(handle)
+        return _jpeg_header(handle)
     if head[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
-        return _tiff_size(handle, "<" if head[:2] == b"II" else ">", big=head[2:4] in (b"+\x00", b"\x00+"))
+        return _tiff_header(handle, "<" if head[:2] == b"II" else ">", big=head[2:4] in (b"+\x00", b"\x00+"))
     if head.startswith(b"BM"):
         (header_size,) = struct.unpack("<I", head[14:18])
-        width, height = struct.unpack("<HH" if header_size == 12 else "<ii", head[18:22] if header_size == 12
-                                      else head[18:26])
-        return width, abs(height)
+        if header_size == 12:
+            width, height, _, bits = struct.unpack("<HHHH", head[18:26])
+        else:
+            width, height, _, bits = struct.unpack("<iiHH", head[18:30])
+        return ImageHeader(width, abs(height), 4 if bits == 32 else 3)
     if re.match(rb"P[1-7Ff]\s", head[:3]):
-        return _pnm_size(handle)
+        return _pnm_header(handle)
     if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
-        return _webp_size(head)
+        size = _webp_size(head)
+        return None if size is None else ImageHeader(*size, channels=4)
     return None
 
 
-def _jpeg_size(handle: BinaryIO) -> tuple[int, int] | None:
-    """The first frame header's size, found by walking the segments however long the metadata is."""
+def _jpeg_header(handle: BinaryIO) -> ImageHeader | None:
+    """The first frame header, found by walking the segments however long the metadata is."""
     at = 2
     for _ in range(_JPEG_MAX_SEGMENTS):
         handle.seek(at)
@@ -65,49 +96,68 @@ def _jpeg_size(handle: BinaryIO) -> tuple[int, int] | None:
             continue
         (length,) = struct.unpack(">H", handle.read(2))
         if marker[1] in _JPEG_FRAME_MARKERS:
-            height, width = struct.unpack(">xHH", handle.read(5))
-            return width, height
+            bits, height, width, channels = struct.unpack(">BHHB", handle.read(6))
+            return ImageHeader(width, height, channels, bits)
         if marker[1] not in _JPEG_SEGMENTS or length < 2:
             return None
         at += 2 + length
     return None
 
 
-def _tiff_size(handle: BinaryIO, order: str, big: bool) -> tuple[int, int] | None:
-    """Width and height tags (256, 257) of the first directory, however many entries precede them."""
+def _tiff_header(handle: BinaryIO, order: str, big: bool) -> ImageHeader | None:
+    """The first directory's width and height (256, 257), samples per pixel (277), bits per sample
+    (258, the first), sample format (339) and photometric kind (262: a palette decodes to RGB),
+    however many entries precede them."""
     handle.seek(8 if big else 4)
     (offset,) = struct.unpack(order + ("Q" if big else "I"), handle.read(8 if big else 4))
     handle.seek(offset)
     count_format, entry_size = ("Q", 20) if big else ("H", 12)
     (count,) = struct.unpack(order + count_format, handle.read(struct.calcsize(count_format)))
     entries = handle.read(entry_size * min(count, 65_535))
-    size = {}
+    tags = {}
     for k in range(len(entries) // entry_size):
         entry = entries[entry_size * k:entry_size * (k + 1)]
         tag, kind = struct.unpack(order + "HH", entry[:4])
-        if tag in (256, 257):
-            if tag in size or kind not in _TIFF_KINDS:  # libtiff keeps the first, or reads other types
+        if tag in (256, 257, 258, 262, 277, 339):
+            if tag in tags and tag not in (256, 257):  # libtiff keeps the first
+                continue
+            if tag in tags or kind not in _TIFF_KINDS:  # a second size, or a type libtiff reads otherwise
                 return None
-            value = entry[12:20] if big else entry[8:12]
-            size[tag] = struct.unpack_from(order + _TIFF_KINDS[kind], value)[0]
-    return (size[256], size[257]) if len(size) == 2 else None
+            (values,) = struct.unpack_from(order + ("Q" if big else "I"), entry, 4)
+            inline = entry[12:20] if big else entry[8:12]
+            if values * struct.calcsize(_TIFF_KINDS[kind]) > len(inline):  # stored elsewhere: read the first
+                handle.seek(struct.unpack(order + ("Q" if big else "I"), inline)[0])
+                inline = handle.read(8)
+            tags[tag] = struct.unpack_from(order + _TIFF_KINDS[kind], inline)[0]
+    if 256 not in tags or 257 not in tags:
+        return None
+    channels = 3 if tags.get(262) == 3 else tags.get(277, 1)
+    return ImageHeader(tags[256], tags[257], channels, tags.get(258, 1), floating=tags.get(339, 1) == 3)
 
 
-def _pnm_size(handle: BinaryIO) -> tuple[int, int] | None:
-    """PBM/PGM/PPM (P1-P6), PFM (PF, Pf): width and height follow the magic, with comments running
-    to the end of a line (\n or \r); PAM (P7) names them, each once, before ENDHDR."""
+def _pnm_header(handle: BinaryIO) -> ImageHeader | None:
+    """PBM/PGM/PPM (P1-P6), PFM (PF colour, Pf grey): width, height and (but for PBM) the largest
+    value follow the magic, with comments running to the end of a line (\\n or \\r); PAM (P7) names
+    them, each once, before ENDHDR."""
     handle.seek(0)
     text = handle.read(4096).decode("latin-1")
     if text.startswith("P7"):
         header, ended, _ = text.partition("ENDHDR")
-        fields = re.findall(r"^(WIDTH|HEIGHT)[ \t]+(\d+)[ \t]*$", header, re.MULTILINE)
-        keys = [k for k, _ in fields]
-        if not ended or sorted(keys) != ["HEIGHT", "WIDTH"]:
+        fields = dict(re.findall(r"^(WIDTH|HEIGHT|DEPTH|MAXVAL)[ \t]+(\d+)[ \t]*$", header, re.MULTILINE))
+        named = re.findall(r"^(WIDTH|HEIGHT)[ \t]", header, re.MULTILINE)
+        if not ended or sorted(named) != ["HEIGHT", "WIDTH"] or len(fields) < 2:
             return None
-        return int(dict(fields)["WIDTH"]), int(dict(fields)["HEIGHT"])
+        return ImageHeader(int(fields["WIDTH"]), int(fields["HEIGHT"]), int(fields.get("DEPTH", 4)),
+                           16 if int(fields.get("MAXVAL", 65535)) > 255 else 8)
     body = re.sub(r"#[^\r\n]*", " ", text[2:])
-    match = re.match(r"\s*(\d+)\s+(\d+)\s", body)  # each number ended by whitespace within what was read
-    return (int(match[1]), int(match[2])) if match else None
+    match = re.match(r"\s*(\d+)\s+(\d+)\s(?:\s*(\d+)\s)?", body)  # each number ended by whitespace within what was read
+    if not match:
+        return None
+    width, height, kind = int(match[1]), int(match[2]), text[1]
+    if kind in "Ff":
+        return ImageHeader(width, height, 3 if kind == "F" else 1, 32, floating=True)
+    bits = 16 if kind not in "14" and match[3] and int(match[3]) > 255 else 8
+    return ImageHeader(width, height, 3 if kind in "36" else 1, bits)
 
 
 def _webp_size(head: bytes) -> tuple[int, int] | None:

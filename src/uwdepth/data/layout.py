@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import yaml
 
-from uwdepth.data.image_size import FORMATS, image_size
+from uwdepth.data.image_size import FORMATS, image_header
 from uwdepth.errors import UwdepthError
 from uwdepth.textfiles import load_yaml, read_text
 
@@ -158,7 +158,7 @@ def read_depth(path: str | Path, shape: tuple[int, int] | None = None) -> np.nda
     shape: the (H, W) it must have (its image's size). NaN, inf and negative values are refused.
     """
     path = Path(path)
-    depth = decode_image(path, cv2.IMREAD_UNCHANGED, "depth map")
+    depth = decode_image(path, cv2.IMREAD_UNCHANGED, "depth map", floats=True)
     if depth is None:
         raise UwdepthError(f"{shown(path)}: cannot decode depth map (corrupt, truncated or not a TIFF)")
     if depth.dtype not in (np.float32, np.float64) or depth.ndim != 2:
@@ -185,9 +185,11 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     return mask > 127
 
 
-# Decoded pixels a reader accepts (width x height): 50 Mpx is 150 MB as RGB, six times a 4K frame.
-# data.max_pixels (and predict's --max-pixels) change it for the process.
+# Decoded pixels a reader accepts (width x height): six times a 4K frame. data.max_pixels (and
+# predict's --max-pixels) change it for the process. Decoded bytes are capped at BYTES_PER_PIXEL per
+# pixel of it: what the largest image any reader wants (8-bit RGBA, or a float32 depth map) decodes to.
 DEFAULT_MAX_PIXELS = 50_000_000
+BYTES_PER_PIXEL = 4
 _max_pixels = DEFAULT_MAX_PIXELS
 
 
@@ -201,20 +203,34 @@ def set_max_pixels(limit: int) -> None:
     _max_pixels = int(limit)
 
 
-def decode_image(path: str | Path, flags: int, what: str = "image") -> np.ndarray | None:
+def decode_image(path: str | Path, flags: int, what: str = "image", floats: bool = False) -> np.ndarray | None:
     """cv2.imread, after checking the file exists, is not empty, is of a format told by its first
-    bytes and declares at most the pixel cap in its own header; None when OpenCV cannot decode it."""
+    bytes, and declares in its own header at most the pixel cap, at most BYTES_PER_PIXEL bytes per
+    pixel of the cap once decoded, and samples the reader takes: 8- or 16-bit integers, or (``floats``)
+    one channel of floats. None when OpenCV cannot decode it."""
     path = Path(path)
     require_nonempty(path, what)
     try:
-        size = image_size(path)
+        header = image_header(path)
     except OSError as err:
         raise UwdepthError(f"{shown(path)}: cannot read {what} ({err.strerror})") from None
-    if size is None:
+    if header is None:
         raise UwdepthError(f"{shown(path)}: {what} has no header that declares its size (read: {FORMATS})")
-    if size[0] * size[1] > _max_pixels:
-        raise UwdepthError(f"{shown(path)}: {what} declares {size[0]}x{size[1]} pixels, more than the cap of "
+    size = f"{header.width}x{header.height}"
+    if header.width * header.height > _max_pixels:
+        raise UwdepthError(f"{shown(path)}: {what} declares {size} pixels, more than the cap of "
                            f"{_max_pixels} (data.max_pixels, or --max-pixels for predict)")
+    if header.decoded_bytes > BYTES_PER_PIXEL * _max_pixels:
+        raise UwdepthError(f"{shown(path)}: {what} declares {size}x{header.channels} samples of {header.bits} bits, "
+                           f"{header.decoded_bytes} bytes decoded, more than the cap of "
+                           f"{BYTES_PER_PIXEL * _max_pixels} ({BYTES_PER_PIXEL} per pixel of data.max_pixels, or of "
+                           "--max-pixels for predict)")
+    samples = f"{header.channels} channels of {header.bits}-bit {'floats' if header.floating else 'integers'}"
+    if header.floating and (not floats or header.channels != 1):
+        raise UwdepthError(f"{shown(path)}: {what} declares {samples}; expected "
+                           + ("one channel of floats or " if floats else "") + "8- or 16-bit integers")
+    if not header.floating and header.bits > 16 or header.bits not in (1, 2, 4, 8, 12, 16, 32, 64):
+        raise UwdepthError(f"{shown(path)}: {what} declares {samples}; expected 8- or 16-bit integers")
     try:
         return cv2.imread(str(path), flags)
     except cv2.error as err:
@@ -253,20 +269,27 @@ def require_nonempty(path: Path, what: str) -> None:
         raise UwdepthError(f"{shown(path)}: {what} is an empty file")
 
 
+def write_image(path: Path, image: np.ndarray, what: str = "image") -> None:
+    """cv2.imwrite, refused in one line where OpenCV writes nothing (a full disk, an unknown extension)."""
+    try:
+        written = cv2.imwrite(str(path), image)
+    except cv2.error as err:  # an extension OpenCV has no writer for
+        raise UwdepthError(f"{path}: cannot write {what} ({' '.join(str(err).split())[-120:]})") from None
+    if not written:
+        raise UwdepthError(f"{path}: cannot write {what}")
+
+
 def write_rgb(path: Path, rgb: np.ndarray) -> None:
     """Write RGB uint8 [H,W,3] losslessly (TIFF as FLSea)."""
-    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1])):
-        raise UwdepthError(f"{path}: cannot write image")
+    write_image(path, np.ascontiguousarray(rgb[..., ::-1]))
 
 
 def write_depth(path: Path, depth: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), depth.astype(np.float32)):
-        raise UwdepthError(f"{path}: cannot write depth map")
+    write_image(path, depth.astype(np.float32), "depth map")
 
 
 def write_mask(path: Path, mask: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255):
-        raise UwdepthError(f"{path}: cannot write mask")
+    write_image(path, mask.astype(np.uint8) * 255, "mask")
 
 
 # ---------------------------------------------------------------- scenes

@@ -40,7 +40,7 @@ def read_depth_file(path: Path, depth_scale: float) -> np.ndarray:
     if path.suffix.lower() == ".npy":
         depth = layout.read_depth_array(path)
     else:
-        depth = layout.decode_image(path, cv2.IMREAD_UNCHANGED, "depth map")
+        depth = layout.decode_image(path, cv2.IMREAD_UNCHANGED, "depth map", floats=True)
         if depth is None:
             raise UwdepthError(f"{layout.shown(path)}: cannot decode depth map")
     if depth.ndim != 2 or depth.dtype.kind not in "uif":

@@ -98,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=_Help)
     w.add_argument("--param", default="ablations.full.loss.alpha", help="the swept param")
     w.add_argument("--ablation", default="full", help="the row whose metrics are plotted")
-    w.add_argument("--out", default="reports", help="folder for alpha_sweep.{png,md,csv}")
+    w.add_argument("--out", default="sweeps",
+                   help="a new folder (or one an earlier sweep wrote) for alpha_sweep.{png,md,csv}")
     w.set_defaults(command_name="sweep")
     return parser
 

@@ -126,13 +126,14 @@ class _FrameWriter:
         rgb, depth, K = item.payload
         name, depth = item.name, depth * item.scale
         self.scales[name] = {"scale": item.scale, "how": item.how, "source": item.source}
-        cv2.imwrite(str(self.out / "depth" / f"{name}.png"), predict.depth_png_mm(depth))
+        layout.write_image(self.out / "depth" / f"{name}.png", predict.depth_png_mm(depth))
         if self.args.npy:
             np.save(self.out / "npy" / f"{name}.npy", depth.astype(np.float32))
         if self.colour_range is None:  # one colour scale for the whole run, from robust percentiles of its first frame
             vmin, vmax = (float(v) for v in np.percentile(depth, [2, 98]))
             self.colour_range = (vmin, vmax if vmax > vmin else vmin + 1e-6)
-        cv2.imwrite(str(self.out / "preview" / f"{name}.jpg"), colorize(depth, *self.colour_range, "magma_r")[..., ::-1])
+        preview = colorize(depth, *self.colour_range, "magma_r")[..., ::-1]
+        layout.write_image(self.out / "preview" / f"{name}.jpg", preview)
         if len(self.previews) < 12:
             self.previews.append((name, rgb, depth))
         if self.args.pointcloud and self.count % self.args.pointcloud_every == 0:
@@ -253,9 +254,12 @@ def cmd_export(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from uwdepth.tools.sweep import run
+    from uwdepth.tools.sweep import experiment_points, write_sweep
 
-    points = run(args.param, args.ablation, Path(args.out))
+    check_user_output(args.out)  # before asking DVC: a refused --out costs nothing
+    points = experiment_points(args.param, args.ablation)
+    with user_output(args.out, (), "sweep") as folder:
+        write_sweep(points, args.param, folder)
     print(f"sweep: {len(points)} experiments -> {args.out}/alpha_sweep.png, alpha_sweep.md")
     return 0
 

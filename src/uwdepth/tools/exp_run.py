@@ -18,6 +18,8 @@ process; it then wraps DVC's compose_and_dump, so that every later experiment th
   workspace, and `dvc exp apply` restores them), or by the last `make params`. So an edit to
   conf/ alone composes as usual. (An experiment run with --no-hydra keeps its hand-edited
   params.yaml in its commit; a later plain `dvc exp run` composes from conf/ over it.)
+- Row names: a composed params.yaml whose `ablations` hold a name other than `[a-z][a-z0-9_]*` is
+  refused in one line (DVC would put it into stage names and output paths).
 - Dry runs: DVC's dry run asks its run cache about each stage it would run, and that lookup
   hashes every dependency, so the first stage whose input an earlier (not run) stage would make
   fails with "No such file" (DVC issue 9021). A stage with a missing dependency cannot be
@@ -195,10 +197,27 @@ def guard_every_composition() -> None:
     def compose_and_dump(output_file, config_dir, config_module, config_name, plugins_path, overrides):
         if _inside_experiments(sys._getframe(1)) and Path(str(output_file)).name == PARAMS:
             refuse_lost_hand_edits(Path(str(output_file)).resolve().parent, list(overrides or []))
-        return original(output_file, config_dir, config_module, config_name, plugins_path, overrides)
+        result = original(output_file, config_dir, config_module, config_name, plugins_path, overrides)
+        refuse_bad_row_names(Path(str(output_file)))
+        return result
 
     compose_and_dump.checks_hand_edits = True
     dvc_hydra.compose_and_dump = compose_and_dump
+
+
+def refuse_bad_row_names(params: Path) -> None:
+    """A composed params.yaml whose rows DVC would turn into stage names and output paths: refused in
+    one line before DVC reads it (a name like ../../docs would name a tracked folder as an output)."""
+    import yaml
+    from dvc.exceptions import DvcException
+
+    from uwdepth.config import check_row_names
+    from uwdepth.errors import ConfigError
+
+    try:
+        check_row_names((yaml.safe_load(params.read_text()) or {}).get("ablations"), "composed params.yaml")
+    except ConfigError as err:
+        raise DvcException(str(err)) from None
 
 
 def on_exp_run(root: Path, argv: list[str] | None = None) -> None:
@@ -234,7 +253,14 @@ def compose_params(root: Path, force: bool = False) -> str | None:
     from dvc.utils.hydra import compose_and_dump
 
     params = Path(root) / PARAMS
-    compose_and_dump(str(params), str((Path(root) / "conf").resolve()), None, "config", str(Path(root)), [])
+    composed = Path(root) / ".composing.params.yaml"  # the suffix picks the YAML writer
+    compose_and_dump(str(composed), str((Path(root) / "conf").resolve()), None, "config", str(Path(root)), [])
+    try:
+        refuse_bad_row_names(composed)  # before params.yaml is replaced
+    except Exception:
+        composed.unlink(missing_ok=True)
+        raise
+    composed.replace(params)
     blob = _git(Path(root), "hash-object", str(params.resolve())).strip()
     if blob:
         record = Path(root) / LAST_COMPOSED

@@ -65,48 +65,62 @@ def _unlisted_file(folder: Path, out: Path) -> str | None:
     return None
 
 
+def resolve_out(out: str | Path) -> Path:
+    """The one path every check and rename of ``--out`` uses: its folder as the OS resolves it, plus
+    its own name. A path with '..' in it is refused outright: text and the OS can read it two ways."""
+    given = Path(out).expanduser()
+    if ".." in given.parts:
+        raise UwdepthError(f"--out {out}: holds '..'; name the folder without it")
+    given = given if given.is_absolute() else Path.cwd() / given
+    return Path(os.path.realpath(given.parent)) / given.name
+
+
 def check_user_output(out: str | Path, inputs: tuple[str | Path, ...] = ()) -> Path:
     """Refuse (UwdepthError, nothing touched) an --out that replacing would destroy what uwdepth
     did not write: an existing file or link, the working folder, the filesystem root, the home folder
-    or a folder above any of them, a folder holding any input, or an existing folder holding any file
-    its marker does not list as written by uwdepth, with that size and hash. Returns out."""
-    out = Path(out)
-    where = out.expanduser().absolute()
-    real = where.resolve()
+    or a folder above any of them, a folder holding any input or inside one, or an existing folder
+    holding any file its marker does not list as written by uwdepth, with that size and hash.
+    Returns the resolved path (:func:`resolve_out`)."""
+    where = resolve_out(out)
     if where.is_symlink() or (where.exists() and not where.is_dir()):
         raise UwdepthError(f"--out {out}: an existing file or link; name a new folder")
-    protected = {Path.cwd().resolve(), Path(real.anchor)}
+    protected = {Path.cwd().resolve(), Path(where.anchor)}
     try:
         protected.add(Path.home().resolve())
     except (RuntimeError, KeyError):  # no HOME and no passwd entry (a container's arbitrary user)
         pass
-    if any(real == p or real in p.parents for p in protected):
+    if any(where == p or where in p.parents for p in protected):
         raise UwdepthError(f"--out {out}: the working folder, the home folder, the root or a folder above them; "
                            "name a new folder")
     for source in inputs:
         path = Path(source).expanduser().resolve()
-        if real == path or real in path.parents:
+        if where == path or where in path.parents:
             raise UwdepthError(f"--out {out}: holds the input {source}; name a new folder")
+        if path in where.parents:
+            raise UwdepthError(f"--out {out}: lies inside the input {source}; name a folder outside it")
     problem = _unlisted_file(where, out) if where.is_dir() else None
     if problem:
         raise UwdepthError(f"--out {out}: {problem}; name a new folder or remove it yourself")
-    return out
+    return where
 
 
 @contextlib.contextmanager
 def user_output(out: str | Path, inputs: tuple[str | Path, ...], command: str) -> Iterator[Path]:
-    """A staging folder for a command's --out, checked by :func:`check_user_output` first: it
-    replaces out only if the block succeeds, with a marker listing every file written there."""
-    target = check_user_output(out, inputs)
+    """A staging folder for a command's --out, checked by :func:`check_user_output` first and again
+    before it is swapped in: it replaces out only if the block succeeds, with a marker listing every
+    file written there."""
+    where = check_user_output(out, inputs)
 
-    def still_uwdepths(where: Path, old: Path) -> None:  # a file added while the new copy was swapped in
+    def still_uwdepths(target: Path, old: Path) -> None:  # a file added in the instant before the swap
         problem = _unlisted_file(old, Path(out))
         if problem:
             raise UwdepthError(f"--out {out}: {problem}; it was put back and nothing was replaced")
 
     with stage_outputs(vet_old=still_uwdepths) as outputs:
-        folder = outputs.dir(Path(target).expanduser())
+        folder = outputs.dir(where)
         yield folder
         (folder / OUTPUT_MARKER).write_text(to_json({"written_by": f"uwdepth {command}",
                                                      "files": _written_files(folder)}))
-        check_user_output(out, inputs)  # again: something may have appeared at --out during a long run
+        if check_user_output(out, inputs) != where:  # a folder on the way became a link during a long run
+            raise UwdepthError(f"--out {out}: now resolves to another folder than when the command started; "
+                               "nothing was replaced")

@@ -53,7 +53,6 @@ def write_sweep(points: list[dict], param: str, out: Path) -> None:
         raise UwdepthError(f"no finished experiment sets {param}; run `dvc exp run --queue -S '{param}=...'` "
                            "and `dvc queue start` first")
     frame = pd.DataFrame(points)
-    out.mkdir(parents=True, exist_ok=True)
     frame.to_csv(out / "alpha_sweep.csv", index=False, float_format="%.5g")
     fig, axes = plt.subplots(1, 4, figsize=(13, 3))
     for ax, key in zip(axes, ("abs_rel", "rmse", "bg_error", "bg_ratio")):
@@ -61,7 +60,7 @@ def write_sweep(points: list[dict], param: str, out: Path) -> None:
         ax.set_xlabel(param.split(".")[-1])
         ax.set_title(key, fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "alpha_sweep.png", dpi=110)
+    fig.savefig(out / "alpha_sweep.png", dpi=110)  # matplotlib raises where it cannot write
     plt.close(fig)
     cols = ["value", "abs_rel", "rmse", "bg_error", "bg_ratio"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -70,10 +69,9 @@ def write_sweep(points: list[dict], param: str, out: Path) -> None:
     (out / "alpha_sweep.md").write_text("\n".join(lines) + "\n")
 
 
-def run(param: str, ablation: str, out: Path) -> list[dict]:
+def experiment_points(param: str, ablation: str) -> list[dict]:
+    """One point per finished experiment that sets ``param``, from `dvc exp show --json`."""
     result = subprocess.run(["dvc", "exp", "show", "--json"], capture_output=True, text=True)
     if result.returncode:
         raise UwdepthError(f"dvc exp show failed: {result.stderr.strip().splitlines()[-1] if result.stderr else ''}")
-    points = sweep_points(json.loads(result.stdout), param, ablation)
-    write_sweep(points, param, out)
-    return points
+    return sweep_points(json.loads(result.stdout), param, ablation)
