@@ -11,7 +11,7 @@ export PATH := $(abspath $(BIN)):$(PATH)
 
 # torch first, pinned: an unpinned torch pulls a multi-GB CUDA build. TORCH_INDEX picks the wheel
 # index: empty uses pip's own configuration (here, the CPU build); elsewhere name PyTorch's CPU or
-# CUDA index, e.g. `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu` (README: set-up).
+# CUDA index, e.g. `make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu` (docs/setup.md).
 TORCH_VERSION ?= 2.13.0
 TORCH_INDEX ?=
 TORCH_FROM := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX),)
@@ -44,7 +44,7 @@ test: $(VENV)/.installed-test
 test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m "slow or not slow"
 
-# The learning-curve pilot that fixes the rows' steps (README: the protocol): the starts, then the
+# The learning-curve pilot that fixes the rows' steps (docs/results.md#how-many-steps-a-learning-curve-pilot-before-any-verdict): the starts, then the
 # baseline alone at a constant rate; writes reports/pilot/, which the report draws.
 pilot: setup
 	$(BIN)/python -m uwdepth.config params.yaml
@@ -52,7 +52,8 @@ pilot: setup
 	$(BIN)/python stages/pilot.py
 
 # Quality parity with Monodepth2's own training step (reports/parity.md): the baseline recipe at full
-# width, both codes from the same weights on the same batches; PARITY_STEPS per seed (README: quality parity).
+# width, both codes from the same weights on the same batches; PARITY_STEPS per seed
+# (docs/results.md#quality-parity-with-the-original-code).
 PARITY_STEPS ?= 600
 PARITY_SEEDS ?= 0 1
 parity: $(VENV)/.installed-test
@@ -60,18 +61,24 @@ parity: $(VENV)/.installed-test
 	$(BIN)/python -m uwdepth.tools.parity --steps $(PARITY_STEPS) --seeds $(PARITY_SEEDS)
 
 # Own footage on rendered dives unlike the benchmark (reports/footage_trial.md): the README's footage
-# command on each, its start and published model scored on the dive's ground truth (README: own footage).
+# command (README.md#your-own-footage) on each, its start and published model scored on the dive's
+# ground truth.
 footage-trial: setup
 	$(BIN)/python -m uwdepth.tools.footage_trial
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uwdepth.tools.bench --out reports
 
-# A few minutes on a CUDA GPU (docs/gpus.md): the step in fp32 and bf16, the paper configuration at
-# 640x480, the default pipeline with hardware=gpu at a tenth of its steps; reports/bench_gpu.md.
+# A few minutes on a CUDA GPU (docs/gpus.md): the step in fp32 and bf16 at the default size and the
+# paper's 640x480, the loader, a kill and resume, the claimed GPU, and (where DVC is installed) the
+# pipeline with hardware=gpu at a tenth of its steps; reports/bench_gpu.{md,json}, written as it goes.
+# A GPU machine's own python, where it holds torch, runs it as it is (no .venv, no network).
 # Without a GPU: one line, nothing written.
-gpu-check: $(VENV)/.installed-test
-	$(BIN)/python -m uwdepth.tools.gpu_check --out reports
+GPU_CHECK := -m uwdepth.tools.gpu_check --out reports
+gpu-check:
+	@if $(PYTHON) -c "import torch, cv2, yaml, tqdm" 2>/dev/null; then \
+	  PYTHONPATH=src $(PYTHON) $(GPU_CHECK); \
+	else $(MAKE) --no-print-directory $(VENV)/.installed-test && $(BIN)/python $(GPU_CHECK); fi
 
 clean:
 	rm -rf data/raw data/splits data/cache data/models data/eval dvclive

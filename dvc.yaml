@@ -80,6 +80,7 @@ stages:
       - src/uwdepth/data/cache.py
       - src/uwdepth/data/layout.py
       - src/uwdepth/data/physics.py
+      - src/uwdepth/data/prefetch.py
       - src/uwdepth/evaluation/__init__.py
       - src/uwdepth/evaluation/metrics.py
       - src/uwdepth/method
@@ -94,6 +95,7 @@ stages:
       - train.lr_gamma
       - train.log_every
       - train.device
+      - train.precision
       - train.init_from
       - train.validate
       - hardware.nproc_per_node     # the ranks train each start together (rank-split batches); where the
@@ -147,6 +149,7 @@ stages:
         - src/uwdepth/data/cache.py
         - src/uwdepth/data/layout.py
         - src/uwdepth/data/physics.py
+        - src/uwdepth/data/prefetch.py
         - src/uwdepth/evaluation/__init__.py
         - src/uwdepth/evaluation/metrics.py
         - src/uwdepth/method
@@ -294,6 +297,8 @@ stages:
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/memory.py
+      - src/uwdepth/device.py
+      - src/uwdepth/gpus.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
       - src/uwdepth/data/cache.py
@@ -310,6 +315,7 @@ stages:
       - uwnet
       - data.train_only_scenes
       - train.seeds
+      - train.device
     outs:
       - data/models/uwnet
       - reports/train/uwnet.json:
@@ -327,6 +333,8 @@ stages:
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
       - src/uwdepth/memory.py
+      - src/uwdepth/device.py
+      - src/uwdepth/gpus.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
@@ -348,6 +356,7 @@ stages:
     params:
       - eval
       - uwnet.enabled
+      - train.device
     outs:
       - data/eval/uwnet
       - reports/eval/uwnet.json:

@@ -66,7 +66,8 @@ train:
   - 2
   checkpoint_every: 100
   log_every: 20
-  device: auto
+  device: cpu
+  precision: auto
   threads: null
   workers: auto
   init_from: null
@@ -117,7 +118,7 @@ augment:
     order: 2
     p: 1.0
     apply_to: input
-    variants: 4
+    variants: 0
 uwnet:
   enabled: false
   steps: 600

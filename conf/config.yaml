@@ -64,9 +64,9 @@ model:
   pose_width: ???
   min_depth: 0.1
   max_depth: 100.0
-  pretrained: null           # an ImageNet file for the depth encoder when nothing else starts it (README:
-                             # published checkpoints): torchvision's resnet18-f37072fd.pth, or HRNet's
-                             # hrnetv2_w18_imagenet_pretrained.pth for hrnet18
+  pretrained: null           # an ImageNet file for the depth encoder when nothing else starts it:
+                             # torchvision's resnet18-f37072fd.pth, or HRNet's hrnetv2_w18_imagenet_pretrained.pth
+                             # for hrnet18 (docs/checkpoints.md#published-checkpoints)
   pose_pretrained: null      # torchvision's ResNet-18 file for the pose encoder (default: pretrained's,
                              # when the depth encoder is resnet18)
 
@@ -86,7 +86,8 @@ train:
     - 2
   checkpoint_every: ???
   log_every: ???
-  device: ???                # auto | cpu | cuda
+  device: ???                # auto | cpu | cuda (the hardware profile's)
+  precision: auto            # auto | bf16 | fp16 | fp32: auto is bf16 on a GPU that has it, fp16 on an older one, fp32 on CPU
   threads: ???
   workers: auto              # runs (seeds) of a stage trained side by side; auto: all at once on CPU, one per visible GPU
   init_from: null            # a Monodepth2/DiffNet-format checkpoint folder
@@ -113,13 +114,13 @@ pilot:                       # `make pilot`: the learning curve that fixes train
     - 1
   steps: 3200                # at train.lr, constant
   val_every: 100
-  max_steps: 1400            # the budget: the most steps per row that fit 90 minutes on the slower machine (README: the protocol)
+  max_steps: 1400            # the budget: the most steps per row that fit 90 minutes on the slower machine (docs/results.md#how-many-steps-a-learning-curve-pilot-before-any-verdict)
 
 loss:
   alpha: 0.1                 # L1 weight; 1 - alpha goes to SSIM
   smoothness: 0.001
   automask: false            # Monodepth2 masks pixels the identity warp explains; underwater that
-                             # starves training (README: what holds learning back). true: Monodepth2
+                             # starves training (docs/results.md#why-automasking-is-off). true: Monodepth2
   lvw:
     enabled: false
     kernel: 25
@@ -143,7 +144,7 @@ augment:
     order: 2
     p: 1.0
     apply_to: input          # input | input_and_target (the authors' code)
-    variants: 4
+    variants: 0              # filtered copies cached per training frame: only apply_to input_and_target reads them
 
 uwnet:                       # the UW-Net row of Table I (Gupta and Mitra, ICIP 2019): unpaired domain transfer
   enabled: false             # `dvc exp run -S uwnet.enabled=true` trains it

@@ -10,9 +10,8 @@ from uwdepth.atomic import stage_outputs
 from uwdepth.config import load_params, stage_row
 from uwdepth.data import layout
 from uwdepth.data.cache import Cache
-from uwdepth.device import select_device
+from uwdepth.device import claim_compute
 from uwdepth.errors import run_cli
-from uwdepth.gpus import claim_gpu
 from uwdepth.evaluation import evaluate
 from uwdepth.models import checkpoint as ckpt
 
@@ -27,7 +26,6 @@ def main(argv=None):
     group.add_argument("--start", action="store_true", help="evaluate the rows' starts (pretrain, one per seed)")
     args = parser.parse_args(argv)
     params = load_params()
-    claim_gpu(params.hardware.gpu_locks)  # a queued experiment's GPU of its own, before CUDA starts
     layout.set_max_pixels(params.data.max_pixels)
     cfg = params.eval
     name = "priors" if args.priors else "start" if args.start else stage_row(args.ablation, "evaluate")
@@ -53,7 +51,8 @@ def main(argv=None):
             out.write_json(report, {"ablation": name, "rows": {k: evaluate.without_frames(v) for k, v in rows.items()}})
             print("evaluate@priors: " + ", ".join(f"{k} AbsRel {v['overall']['abs_rel']:.3f}" for k, v in rows.items()))
             return 0
-        device = str(select_device(params.train.device))
+        # a queued experiment's GPU of its own (the priors, numpy only, take none)
+        device = str(claim_compute(params.train.device, "fp32", params.hardware.gpu_locks).device)
         if args.start and not (ckpt.start_folder(START, params.pretrain.seeds[0]) / "model.json").exists():
             out.write_json(report, {"ablation": name, "skipped": "the rows start from random weights"})
             print("evaluate@start: skipped, the rows start from random weights")

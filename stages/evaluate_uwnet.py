@@ -15,6 +15,7 @@ from uwdepth.atomic import stage_outputs
 from uwdepth.config import load_params
 from uwdepth.data import layout
 from uwdepth.data.cache import Cache
+from uwdepth.device import claim_compute
 from uwdepth.errors import run_cli
 from uwdepth.evaluation import evaluate
 from uwdepth.method.domain_transfer import load_uwnet, predict_depth
@@ -38,7 +39,8 @@ def main(argv=None):
         split = cache.split("test")
         test = evaluate.load_test_frames(scenes, split.ids, cfg.bg_scenes)
         to_rgbd, run = load_uwnet(MODEL)
-        depth = predict_depth(to_rgbd, np.asarray(split.frames), run.max_depth, cfg.batch_size)
+        device = claim_compute(params.train.device, "fp32", params.hardware.gpu_locks).device
+        depth = predict_depth(to_rgbd, np.asarray(split.frames), run.max_depth, cfg.batch_size, device)
         disps = 1.0 / depth
         np.save(frames_dir / "disp_s0.npy", disps.astype(np.float16))
         layout_map = evaluate.mean_training_depth(scenes, layout.read_split("data/splits", "train"), test[0].gt.shape)

@@ -13,10 +13,10 @@ from pathlib import Path
 from uwdepth.atomic import atomic_write_text, to_json
 from uwdepth.config import load_params, resolution_scale
 from uwdepth.data.cache import Cache
+from uwdepth.device import claim_compute
 from uwdepth.errors import ConfigError, run_cli
 from uwdepth.evaluation.learning_curve import choose_steps, pilot_setting, read_val_curves
 from uwdepth.evaluation.metrics import depth_metrics
-from uwdepth.gpus import claim_gpu
 from uwdepth.machine import describe_machine
 from uwdepth.method.runs import plan_stage, pretrained_init, train_ablation
 from uwdepth.method.train import RunConfig
@@ -44,15 +44,17 @@ def main(argv=None):
     if not cache.has("val"):
         raise ConfigError("data.val_frames: the pilot reads the val split's AbsRel, and this data has none")
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
-    runs = [dataclasses.replace(RunConfig.from_config(params.train, params.model, loss, augment, seed, steps=cfg.steps,
+    compute = claim_compute(params.train.device, params.train.precision, params.hardware.gpu_locks)
+    train = compute.applied_to(params.train)
+    runs = [dataclasses.replace(RunConfig.from_config(train, params.model, loss, augment, seed, steps=cfg.steps,
                                                       scale=scale, lr_step=cfg.steps),  # constant: no drop in the run
                                 checkpoint_every=cfg.val_every, validate=True, keep="last")
             for seed in cfg.seeds]
-    claim_gpu(params.hardware.gpu_locks)  # a queued experiment's GPU, as the train stages take theirs
-    workers, threads, gpus = plan_stage(len(runs), params.train.device, params.hardware)
+    workers, threads, gpus = plan_stage(len(runs), train.device, params.hardware)
     summary = train_ablation("pilot", runs, cache, Path("data/pilot"), Path("data/checkpoints/pilot"),
                              REPORTS / "curves", REPORTS / "train.json", {s: pretrained_init(START, s) for s in cfg.seeds},
-                             extra={"row": cfg.row, "constant_lr": params.train.lr}, workers=workers,
+                             extra={"row": cfg.row, "constant_lr": train.lr, "compute": compute.describe()},
+                             workers=workers,
                              threads=threads, val_metrics=depth_metrics, gpus=gpus)
     fps = [r["frames_per_s"] for r in summary["runs"].values()]
     print(f"pilot: {cfg.row}, {len(runs)} seed(s), {cfg.steps} steps at {fps} frames/s")

@@ -12,7 +12,7 @@ from pathlib import Path
 from uwdepth.atomic import to_json
 from uwdepth.config import HomomorphicConfig, LossConfig, load_params, resolution_scale
 from uwdepth.data.cache import Cache
-from uwdepth.device import select_device
+from uwdepth.device import claim_compute
 from uwdepth.errors import ConfigError, run_cli
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.method.launch import hand_to_ranks, launched_rank, rank_outputs
@@ -47,9 +47,10 @@ def imagenet_or_refuse(model, refuse: bool) -> str:
 
 def main(argv=None):
     params = load_params()
-    if hand_to_ranks(params.hardware, Path(__file__), [], "pretrain",
-                     cuda=select_device(params.train.device).type == "cuda"):
+    compute = claim_compute(params.train.device, params.train.precision, params.hardware.gpu_locks)
+    if hand_to_ranks(params.hardware, Path(__file__), [], "pretrain", cuda=compute.device.type == "cuda"):
         return
+    train = compute.applied_to(params.train)
     cfg = params.pretrain
     cache = Cache("data/cache")
     # Monodepth2's own recipe in both phases: alpha 0.15, no underwater additions (their settings at
@@ -59,14 +60,14 @@ def main(argv=None):
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
 
     seeds = cfg.seeds
-    workers, threads, gpus = plan_stage(len(seeds), params.train.device, params.hardware)
+    workers, threads, gpus = plan_stage(len(seeds), train.device, params.hardware)
 
     def phase(name: str, steps: int, lr_step: int, use_twin: bool, weights: Path, curves: Path,
               starts: dict[int, Path | None]) -> dict:
         """One phase for every seed, side by side; its summaries by seed."""
         jobs = []
         for k, seed in enumerate(seeds):
-            run = RunConfig.from_config(params.train, params.model, loss, augment, seed, steps=steps,
+            run = RunConfig.from_config(train, params.model, loss, augment, seed, steps=steps,
                                         use_twin=use_twin, scale=scale, lr_step=lr_step)
             # the start is where its recipe ends, not a row's choice, and checkpoints on its own interval
             run = dataclasses.replace(run, keep="last", checkpoint_every=cfg.checkpoint_every)
@@ -77,7 +78,8 @@ def main(argv=None):
 
     with rank_outputs() as out:  # every rank trains, rank 0 publishes
         weights, curves = out.dir(OUT), out.dir(LIVE)
-        info = {"seeds": seeds, "workers": workers, "threads_per_worker": threads, "phases": {}}
+        info = {"seeds": seeds, "workers": workers, "threads_per_worker": threads, "compute": compute.describe(),
+                "phases": {}}
         starts = dict.fromkeys(seeds)
         if params.train.init_from:
             source = Path(params.train.init_from)

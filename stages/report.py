@@ -15,7 +15,7 @@ from uwdepth.evaluation import claims as verdicts
 from uwdepth.evaluation import report
 from uwdepth.evaluation.evaluate import read_per_frame
 from uwdepth.evaluation.figures import FigureSettings, curve_tables, learning_curve_figure, make_figures, smoothness_shares
-from uwdepth.evaluation.learning_curve import pilot_setting, read_choice, steps_note
+from uwdepth.evaluation.learning_curve import holds_for, read_choice, steps_note
 from uwdepth.machine import describe_run
 
 REPORTS = Path("reports")
@@ -81,7 +81,7 @@ def main(argv=None):
         captions = make_figures(figure_settings(params), {**evals, **extra}, figures)
         choice = read_choice(PILOT / "choice.json")
         steps_text, _ = steps_note(choice, params)
-        if choice is not None and choice["setting"] == pilot_setting(params):  # not another setting's curve
+        if holds_for(choice, params):  # not another setting's curve
             captions["learning_curve"] = learning_curve_figure(PILOT / "curves", choice, figures)
         lvw_rows = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and not loss.lvw.mean_one}
         controls = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and loss.lvw.mean_one}
@@ -89,10 +89,10 @@ def main(argv=None):
         out.write_text(REPORTS / "ablation.md", report.ablation_document(frame, len(params.train.seeds), claims, checks,
                                                                          captions, uwnet.get("skipped"), steps_text)
                        + shares)
-        run = describe_run()
-        out.write_json(REPORTS / "run.json", run)
         trained = {name: _json(REPORTS / "train" / f"{name}.json") for name in ("pretrain", *params.ablations)
                    if (REPORTS / "train" / f"{name}.json").exists()}
+        run = {**describe_run(), "compute": report.compute_used(trained)}
+        out.write_json(REPORTS / "run.json", run)
         out.write_text(REPORTS / "results.md", report.results_markdown(run, claims, checks, frame,
                                                                        len(params.train.seeds), steps_text,
                                                                        report.training_times(trained)))

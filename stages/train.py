@@ -8,7 +8,7 @@ from pathlib import Path
 from uwdepth.config import load_params, resolution_scale, stage_row
 from uwdepth.data.augment import cutoff_span
 from uwdepth.data.cache import Cache
-from uwdepth.device import select_device
+from uwdepth.device import claim_compute
 from uwdepth.errors import run_cli
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.method.launch import hand_to_ranks, launched_rank
@@ -23,15 +23,15 @@ def main(argv=None):
     params = load_params()
     name = stage_row(args.ablation, "train")
     loss, augment = params.ablation(name)
+    compute = claim_compute(params.train.device, params.train.precision, params.hardware.gpu_locks)
     if hand_to_ranks(params.hardware, Path(__file__), ["--ablation", name], f"train@{name}",
-                     cuda=select_device(params.train.device).type == "cuda"):
+                     cuda=compute.device.type == "cuda"):
         return
+    train = compute.applied_to(params.train)
     cache = Cache("data/cache")
-    workers, threads, gpus = plan_stage(len(params.train.seeds), params.train.device, params.hardware,
-                                        params.train.workers, params.train.threads)
+    workers, threads, gpus = plan_stage(len(train.seeds), train.device, params.hardware, train.workers, train.threads)
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
-    runs = [RunConfig.from_config(params.train, params.model, loss, augment, seed, scale=scale)
-            for seed in params.train.seeds]
+    runs = [RunConfig.from_config(train, params.model, loss, augment, seed, scale=scale) for seed in train.seeds]
     hom = augment.homomorphic
     effective = {"width": cache.width, "reference_width": params.preprocess.reference_width,
                  "cutoff_range_nyquist": cutoff_span(hom.variant, tuple(hom.cutoff_range)),
@@ -42,7 +42,7 @@ def main(argv=None):
                              Path("reports/train") / name, Path("reports/train") / f"{name}.json",
                              {seed: pretrained_init(start, seed) for seed in seeds},
                              extra={"start": {f"s{seed}": describe_start(start, seed) for seed in seeds},
-                                    "effective": effective},
+                                    "effective": effective, "compute": compute.describe()},
                              workers=workers, threads=threads, watch_dir=Path("reports/live") / name,
                              val_metrics=depth_metrics, gpus=gpus)
     if launched_rank() != 0:

@@ -9,6 +9,7 @@ from uwdepth.atomic import stage_outputs, to_json
 from uwdepth.config import load_params
 from uwdepth.data import layout, rgbd
 from uwdepth.data.cache import Cache
+from uwdepth.device import claim_compute
 from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.method.domain_transfer import UwnetRun, train_uwnet
 
@@ -45,9 +46,10 @@ def main(argv=None):
         run = UwnetRun(steps=cfg.steps, batch_size=cfg.batch_size, lr=cfg.lr, cycle_weight=cfg.cycle_weight,
                        max_depth=cfg.max_depth, pool_size=cfg.pool_size, blocks=cfg.blocks, growth=cfg.growth,
                        head=cfg.head, seed=params.train.seeds[0], checkpoint_every=cfg.checkpoint_every)
-        summary = train_uwnet(run, water, rgb, depth, weights, WORK)
+        compute = claim_compute(params.train.device, "fp32", params.hardware.gpu_locks)
+        summary = train_uwnet(run, water, rgb, depth, weights, WORK, device=compute.device)
         out.write_json(SUMMARY, {"enabled": True, "rgbd": {"source": source, "frames": len(rgb)},
-                                 "underwater_frames": len(water), **summary})
+                                 "underwater_frames": len(water), "compute": compute.describe(), **summary})
     print(f"train_uwnet: {run.steps} steps on {len(water)} underwater and {len(rgb)} RGB-D frames, "
           f"{summary['frames_per_s']} frames/s")
 

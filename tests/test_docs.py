@@ -95,3 +95,89 @@ def test_no_stage_writes_the_readme_or_docs():
     outs = [next(iter(o)) if isinstance(o, dict) else o
             for stage in stages.values() for o in stage.get("do", stage).get("outs", [])]
     assert outs and not [o for o in outs if o == "README.md" or o.startswith("docs")]
+
+
+def _layout_block() -> str:
+    text = (REPO / "docs" / "developing.md").read_text()
+    start = text.index("## Layout")
+    return text[start:text.index("```", text.index("```", start) + 3)]
+
+
+def test_every_module_is_named_in_the_developers_layout():
+    """docs/developing.md's layout names every module of the package, so a newcomer finds each one."""
+    layout = set(re.findall(r"[\w]+", _layout_block()))
+    modules = [p for p in (REPO / "src" / "uwdepth").rglob("*.py") if p.stem not in ("__init__", "__main__")]
+    assert modules and sorted(str(p.relative_to(REPO)) for p in modules if p.stem not in layout) == []
+
+
+def _slug(heading: str) -> str:
+    """A heading's anchor as GitHub makes it: lower case, punctuation dropped, spaces as hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _anchors(page) -> set[str]:
+    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)  # a shell comment is no heading
+    return {_slug(h) for h in re.findall(r"^#{1,6} (.+)$", text, re.M)}
+
+
+SECTION = re.compile(r"((?:docs/)?[\w-]+\.md)#([\w-]+)")  # docs/results.md#the-protocol, README.md#x, gpus.md#y
+CODE_FILES = ["Makefile", "params.yaml", "dvc.yaml", "conf/**/*.yaml", "src/**/*.py", "stages/*.py"]
+
+
+def test_every_section_a_comment_or_page_names_exists():
+    """A comment or a page that points at a section (docs/<page>.md#<anchor>, README.md#<anchor>)
+    points at a heading that exists; comments name sections that way, never "(README: ...)"."""
+    pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    files = [p for pattern in CODE_FILES for p in sorted(REPO.glob(pattern))]
+    broken, unnamed = [], []
+    for path in [*files, *pages]:
+        text = path.read_text()
+        for name, anchor in SECTION.findall(text):
+            target = REPO / name if "/" in name or name == "README.md" else path.parent / name
+            if not target.exists() or anchor not in _anchors(target):
+                broken.append(f"{path.relative_to(REPO)} -> {name}#{anchor}")
+        if path in files:
+            unnamed += [f"{path.relative_to(REPO)}: {m}" for m in re.findall(r"\(README[:,][^)]*", text)]
+    assert broken == [] and unnamed == []
+
+
+# An integer with a unit of size or time (825 MiB, 90 minutes, 12 h) in prose.
+SIZED = re.compile(r"(?<![\w.])(\d+)(?:\.\d+)? ?(MiB|MB|GiB|GB|KB|KiB|min|minutes|hours|h|s|seconds)\b")
+
+
+def sized_figures_not_held(page_text: str, code_text: str) -> list[str]:
+    """The sizes and durations of a page, outside generated blocks, whose number the code does not
+    hold (a setting such as a timeout may be quoted; a measured size or run time may not)."""
+    held = _numbers_in(code_text)
+    return [f"{n} {unit}" for n, unit in SIZED.findall(GENERATED.sub("", page_text))
+            if round(float(n), 9) not in held]
+
+
+def test_readme_and_docs_hold_no_hand_written_size_or_duration_outside_the_history():
+    code = _code_text()
+    pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    found = {str(p.relative_to(REPO)): sized_figures_not_held(p.read_text(), code)
+             for p in pages if str(p.relative_to(REPO)) != HISTORY}
+    assert {page: figures for page, figures in found.items() if figures} == {}
+
+
+def test_the_size_check_tells_a_measurement_from_a_setting():
+    code = "COLLECTIVE_TIMEOUT_S = 1800\nBUDGET_MIN = 90\n"
+    assert sized_figures_not_held("a collective waits 1800 s; the budget is 90 minutes", code) == []
+    assert sized_figures_not_held("robot 1168 MiB, make repro took 57 min", code) == ["1168 MiB", "57 min"]
+
+
+def test_the_example_camera_is_flseas_as_the_code_holds_it():
+    """examples/camera.yaml reads as an intrinsics file, and its values are the published canyons camera."""
+    from uwdepth.data import layout
+
+    assert layout.read_intrinsics(REPO / "examples" / "camera.yaml") == layout.FLSEA_CANYONS_INTRINSICS
+
+
+def test_the_citation_names_the_project_and_the_paper():
+    import yaml
+
+    citation = yaml.safe_load((REPO / "CITATION.cff").read_text())
+    assert citation["cff-version"] and citation["license"] == "MIT" and "MIT License" in (REPO / "LICENSE").read_text()
+    assert citation["preferred-citation"]["title"] == "Self-Supervised Monocular Depth Underwater"
+    assert [a["family-names"] for a in citation["preferred-citation"]["authors"]] == ["Amitai", "Klein", "Treibitz"]

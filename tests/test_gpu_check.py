@@ -1,5 +1,7 @@
-"""make gpu-check: one line and nothing written without a GPU; its GPU branch with the device calls
-faked (CPU underneath, tiny sizes, the pipeline's wall time stood in for)."""
+"""make gpu-check: one line and nothing written without a GPU; end to end with the device calls faked
+(CPU underneath, tiny sizes, the pipeline's wall time stood in for), each result written as it comes."""
+
+import json
 
 import torch
 
@@ -15,33 +17,54 @@ def test_without_a_gpu_it_says_so_in_one_line_and_writes_nothing(tmp_path, capsy
     assert not (tmp_path / "reports").exists()
 
 
-def test_on_a_faked_gpu_it_measures_everything_and_names_the_card(tmp_path, capsys, monkeypatch):
-    peaks = []
+def _fake_cuda(monkeypatch, peaks):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setattr(torch.cuda, "get_device_name", lambda index=0: "torch's name")
     monkeypatch.setattr(torch.cuda, "synchronize", lambda device=None: None)
+    monkeypatch.setattr(torch.cuda, "empty_cache", lambda: None)
     monkeypatch.setattr(torch.cuda, "reset_peak_memory_stats", lambda device=None: peaks.append("reset"))
     monkeypatch.setattr(torch.cuda, "max_memory_allocated", lambda device=None: 3 * 2**30)
     monkeypatch.setattr(gpu_check, "nvidia_smi", lambda fields: "NVIDIA Fake 80GB\nNVIDIA Fake 80GB\n")
     monkeypatch.setattr(gpu_check, "gpu_device", lambda: torch.device("cpu"))
     monkeypatch.setattr(gpu_check, "DEFAULT_SIZE", (32, 64, 2))
     monkeypatch.setattr(gpu_check, "PAPER_SIZE", (64, 64, 1))
-    monkeypatch.setattr(gpu_check, "pipeline_wall_time",
-                        lambda: {"total_s": 300.0, "stages": {"pretrain": 120.0}, "overrides": "hardware=gpu"})
+    monkeypatch.setattr(gpu_check, "LOADER_STEPS", 2)
+    monkeypatch.setattr(gpu_check, "RESUME_STEPS", 4)
+
+
+def test_end_to_end_on_a_faked_gpu_it_measures_everything_and_writes_as_it_goes(tmp_path, capsys, monkeypatch):
+    peaks, written = [], []
+    _fake_cuda(monkeypatch, peaks)
+    monkeypatch.setattr(gpu_check, "device_order", lambda work: {"claimed": "0", "torch_sees": 1, "uuid": "GPU-a",
+                                                                "nvidia_smi_uuid": "GPU-a", "same_card": True})
+
+    def pipeline():
+        written.append(json.loads((tmp_path / "bench_gpu.json").read_text()))  # what a kill here would leave
+        raise RuntimeError("dvc exp run failed")
+
+    monkeypatch.setattr(gpu_check, "pipeline_wall_time", pipeline)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # no network lanes: bf16 autocast does not carry into their threads
     try:
         assert gpu_check.main(["--out", str(tmp_path), "--rounds", "1"]) == 0
     finally:
         torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    assert [line.split(" (")[0] for line in out.splitlines()[1:-1]] == [
+        "default_fp32", "default_bf16", "paper_fp32", "paper_bf16", "loader", "resume", "device_order", "pipeline"]
+    assert set(written[0]) >= {"default_fp32", "paper_bf16", "loader", "resume", "device_order"}
     text = (tmp_path / "bench_gpu.md").read_text()
-    assert text.startswith("# GPU check: torch's name (nvidia-smi: NVIDIA Fake 80GB, NVIDIA Fake 80GB)") and peaks == ["reset"]
-    assert "default step, fp32 (64x32, batch 2)" in text and "default step, bf16 autocast" in text
-    assert "paper configuration at 64x64, batch 1, bf16" in text and "peak 3072 MB" in text
-    assert "5.0 min wall" in text and "- pretrain: 120" in text
-    for row in ("fp32", "bf16 autocast"):
-        figure = next(line for line in text.splitlines() if f"default step, {row}" in line).split("|")[2]
-        assert float(figure.split()[0]) > 0
+    assert text.startswith("# GPU check: torch's name (nvidia-smi: NVIDIA Fake 80GB, NVIDIA Fake 80GB)")
+    assert peaks == ["reset"] * 4
+    for what in ("default step, fp32, with Adam (64x32, batch 2)", "default step, bf16", "paper configuration, fp32",
+                 "paper configuration, bf16, with Adam (64x64, batch 1)"):
+        line = next(line for line in text.splitlines() if what in line)
+        assert "peak 3072 MB" in line and float(line.split("|")[2].split()[0]) > 0
+    results = json.loads((tmp_path / "bench_gpu.json").read_text())
+    assert results["loader"]["steps"] == 2 and results["loader"]["precision"] == "fp32"  # auto on the CPU underneath
+    assert results["resume"]["resumed_from"] == 2 and results["resume"]["identical"]  # the CPU keeps bit-identity
+    assert "claimed 0, torch sees 1, same card as nvidia-smi: True" in text
+    assert "| default pipeline, hardware=gpu, a tenth of its steps | failed: RuntimeError: dvc exp run failed |" in text
 
 
 def test_the_pipeline_runs_a_tenth_of_the_default_schedule():

@@ -204,16 +204,21 @@ def test_dvc_repro_trains_one_run_over_two_ranks_as_one_process_does(tmp_path):
 def test_a_cpu_run_takes_gloo_even_where_cuda_is_there(monkeypatch):
     from uwdepth.method import train as training
 
-    chosen = []
+    chosen, current = [], []
     monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("LOCAL_RANK", "1")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "set_device", lambda device: current.append(device))
     monkeypatch.setattr(training.dist, "is_initialized", lambda: False)
-    monkeypatch.setattr(training.dist, "init_process_group", lambda backend: chosen.append(backend))
+    monkeypatch.setattr(training.dist, "init_process_group",
+                        lambda backend, timeout, device_id=None: chosen.append((backend, device_id, current[:])))
     monkeypatch.setattr(training.dist, "get_rank", lambda: 0)
     monkeypatch.setattr(training.dist, "get_world_size", lambda: 2)
-    for device in ("cpu", "cuda"):
-        training._distributed(torch.device(device))
-    assert chosen == ["gloo", "nccl"]
+    monkeypatch.setattr("atexit.register", lambda fn: None)
+    devices = [training._distributed(torch.device(device))[0] for device in ("cpu", "cuda")]
+    rank_gpu = torch.device("cuda", 1)
+    # gloo for CPU tensors; NCCL bound to this rank's own GPU, made current before the group
+    assert chosen == [("gloo", None, []), ("nccl", rank_gpu, [rank_gpu])] and devices == [torch.device("cpu"), rank_gpu]
 
 
 def test_more_ranks_than_gpus_are_refused_before_launching(monkeypatch):
@@ -244,3 +249,161 @@ def test_ranks_that_cannot_meet_fail_in_one_line(monkeypatch):
         launch_ranks(hardware, Path("stages/train.py"), [], "train@full", cores=2)
     assert str(err.value) == ("train@full: the ranks could not meet at gpu01:29500 (RendezvousError: The node "
                               "'gpu02' did not join the rendezvous); nothing was published")
+
+
+# ---------------------------------------------------------------- CUDA-only paths, checked on CPU
+STAGES = REPO / "stages"
+
+
+def _load_stage(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"stage_{name}", STAGES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("stage, argv", [("train", ["--ablation", "baseline"]), ("pretrain", [])])
+def test_a_queued_experiment_asks_cuda_only_after_claiming_its_gpu(tmp_path, monkeypatch, stage, argv):
+    """CUDA reads CUDA_VISIBLE_DEVICES once, when first asked: a stage that asks before claiming its
+    GPU trains on device 0 whatever lock it holds. A fake CUDA records what it was shown when asked."""
+    from uwdepth import gpus
+
+    shown = []
+
+    def is_available():
+        shown.append(os.environ.get("CUDA_VISIBLE_DEVICES"))
+        return False
+
+    monkeypatch.setattr(torch.cuda, "is_available", is_available)
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0,1")
+    monkeypatch.setenv("CUDA_DEVICE_ORDER", "PCI_BUS_ID")
+    monkeypatch.setenv("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    locks = tmp_path / "locks"
+    locks.mkdir()
+    other = gpus.try_lock(gpus.lock_path(locks, "0"))  # another experiment trains on GPU 0
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["hardware"]["gpu_locks"] = str(locks)
+    params["train"]["device"] = "auto"
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    monkeypatch.chdir(tmp_path)
+    held = len(gpus._held)
+    try:
+        with pytest.raises((UwdepthError, OSError)):  # no data here: the stage stops once it reads the cache
+            _load_stage(stage).main(argv)
+    finally:
+        os.close(other)
+        for fd in gpus._held[held:]:
+            os.close(fd)
+        del gpus._held[held:]
+    assert shown and set(shown) == {"1"}, shown
+
+
+def test_precision_is_resolved_for_the_card_and_refused_where_it_cannot_run(monkeypatch):
+    from uwdepth import device as devices
+
+    cpu, gpu = torch.device("cpu"), torch.device("cuda", 0)
+    assert devices.resolve_precision("auto", cpu) == "fp32"
+    with pytest.raises(ConfigError, match="train.precision = fp16 is for CUDA GPUs"):
+        devices.resolve_precision("fp16", cpu)
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda device=None: "Tesla V100")
+    for capability, auto in (((7, 0), "fp16"), ((8, 0), "bf16"), ((9, 0), "bf16")):
+        monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None, c=capability: c)
+        assert devices.resolve_precision("auto", gpu) == auto
+        assert devices.resolve_precision("fp32", gpu) == "fp32"
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: (7, 5))
+    with pytest.raises(ConfigError, match="Tesla V100 has no bf16"):
+        devices.resolve_precision("bf16", gpu)
+
+
+def test_the_cpu_profile_trains_on_the_cpu_even_where_there_is_a_gpu():
+    """hardware=cpu (the default) names the CPU: on a machine with a GPU, `make repro` does not take
+    the GPU path silently while the params read the same."""
+    cpu = yaml.safe_load((REPO / "conf" / "hardware" / "cpu.yaml").read_text())
+    gpu = yaml.safe_load((REPO / "conf" / "hardware" / "gpu.yaml").read_text())
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    assert cpu["train"]["device"] == params["train"]["device"] == "cpu" and gpu["train"]["device"] == "cuda"
+
+
+def test_gpus_are_counted_without_nvidia_smi(tmp_path, monkeypatch):
+    """A container without nvidia-smi still shows the driver's cards (/proc/driver/nvidia/gpus)."""
+    from uwdepth import gpus
+
+    monkeypatch.delenv("CUDA_VISIBLE_DEVICES", raising=False)
+    monkeypatch.setattr(gpus.shutil, "which", lambda name: None)
+    monkeypatch.setattr(gpus, "DRIVER_GPUS", tmp_path)
+    assert gpus.visible_gpus() == []
+    for bus in ("0000:41:00.0", "0000:01:00.0"):
+        (tmp_path / bus).mkdir()
+    assert gpus.visible_gpus() == ["0", "1"]
+
+
+def test_fp16_trains_with_a_gradient_scaler_and_resumes_with_it(tiny_cache, tmp_path, monkeypatch):
+    """fp16 runs only on a GPU; here its path is taken on CPU (autocast to float16 exists there): the
+    scaler scales (and skips the steps whose gradients overflow at its first scales, with their rate
+    step), is checkpointed, and a resumed run ends where an uninterrupted one does."""
+    from uwdepth.config import AugmentConfig, LossConfig
+    from uwdepth.data.cache import Cache
+    from uwdepth.method import train as training
+
+    monkeypatch.setattr(training, "resolve_precision", lambda choice, device: "fp16")
+    monkeypatch.setattr(training, "lanes_for", lambda *args: _no_lanes())
+    run = training.RunConfig(model=ModelConfig(width=0.25, pose_width=0.25), loss=LossConfig(), augment=AugmentConfig(),
+                             steps=4, batch_size=2, checkpoint_every=2, log_every=1, device="cpu")
+    cache = Cache(tiny_cache / "cache")
+    straight = training.train(run, cache, tmp_path / "a", tmp_path / "ck_a", progress=False)
+    assert straight["precision"] == "fp16"
+    assert "scaler" in ckpt.load_state(tmp_path / "ck_a" / ckpt.STATE_FILE)
+
+    def crash(step, metrics, net):
+        if step == 3:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        training.train(run, cache, tmp_path / "b", tmp_path / "ck_b", log=crash, progress=False)
+    resumed = training.train(run, cache, tmp_path / "b", tmp_path / "ck_b", progress=False)
+    assert resumed["resumed_from"] == 2
+    for name in ckpt.WEIGHT_FILES:
+        a, b = (torch.load(folder / name, weights_only=True) for folder in (tmp_path / "a", tmp_path / "b"))
+        assert all(torch.equal(a[k], b[k]) for k in a if isinstance(a[k], torch.Tensor)), name
+
+
+def _no_lanes():
+    import contextlib
+
+    return contextlib.nullcontext(None)
+
+
+def test_batches_built_ahead_are_the_batches_the_step_builds(tiny_cache):
+    """The prefetching thread builds each step's batch as the step would, in any order of asking."""
+    from uwdepth.config import AugmentConfig, HomomorphicConfig
+    from uwdepth.data.cache import Cache
+    from uwdepth.data.prefetch import BatchPrefetcher
+    from uwdepth.method.train import Batcher
+
+    cache = Cache(tiny_cache / "cache")
+    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, (0, -1, 1),
+                      AugmentConfig(homomorphic=HomomorphicConfig(enabled=True)))
+
+    def build(step):
+        return batcher.batch(step, 2, 7)
+
+    with BatchPrefetcher(build, torch.device("cpu"), ahead=2, threaded=True) as batches:
+        for step in (0, 1, 2, 5, 6, 3):  # a jump, as a resume makes
+            got, want = batches.get(step), build(step)
+            assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want), step
+
+
+def test_the_val_split_stays_in_host_memory(tiny_cache):
+    """At 640x480 the val split is gigabytes: it stays on the host, each batch moved as it is scored."""
+    from uwdepth.config import AugmentConfig, LossConfig
+    from uwdepth.data.cache import Cache
+    from uwdepth.method.train import RunConfig, val_set
+
+    cache = Cache(tiny_cache / "cache")
+    run = RunConfig(model=ModelConfig(), loss=LossConfig(), augment=AugmentConfig(), device="cpu")
+    meta = torch.device("meta")  # a device nothing can be moved to before it is asked for
+    val = val_set(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run, meta)
+    assert val.batches and val.frames.device.type == "cpu"
+    assert all(v.device.type == "cpu" for b in val.batches for v in b.values())
+    assert val.device == meta and val.batch(0)["inputs"].device == meta

@@ -66,6 +66,21 @@ def test_a_run_says_whether_it_follows_the_pilot():
     assert not steps_note(None, params)[1]
 
 
+def test_cached_filtered_copies_shape_no_curve_unless_a_row_reads_them():
+    """augment.homomorphic.variants is only read by the authors' variant (apply_to input_and_target):
+    a pilot with other cached copies holds for the paper's variant, not for the authors'."""
+    from uwdepth.evaluation.learning_curve import holds_for
+
+    rows = {"baseline": {}}
+    piloted = parse_params({"ablations": rows, "augment": {"homomorphic": {"variants": 4}}})
+    choice = {"steps": piloted.train.steps, "setting": pilot_setting(piloted)}
+    assert holds_for(choice, parse_params({"ablations": rows}))
+    authors = {"homomorphic": {"apply_to": "input_and_target", "variants": 2}}
+    assert not holds_for({"setting": pilot_setting(parse_params({"ablations": rows, "augment": authors}))},
+                         parse_params({"ablations": rows, "augment": {**authors, "homomorphic": {
+                             **authors["homomorphic"], "variants": 3}}}))
+
+
 def test_the_figure_is_drawn_from_the_pilots_curves(tmp_path):
     from uwdepth.evaluation.figures import learning_curve_figure
 

@@ -69,5 +69,8 @@ def test_dvc_pipeline_end_to_end(tmp_path):
     assert "reports/metrics/rows/full.json" in diff and "abs_rel" in diff
     run = json.loads((work / "reports" / "run.json").read_text())  # which run the numbers are
     assert run["commit"] and run["cpu"] and run["torch"] and run["data_raw_md5"]
+    # the device and precision each training stage resolved: the CPU here, in fp32
+    assert run["compute"] == [{"device": "cpu", "card": None, "precision": "fp32"}]
+    assert summary["compute"] == run["compute"][0] and summary["runs"]["s1"]["precision"] == "fp32"
     results = (work / "reports" / "results.md").read_text()
     assert results.startswith("# Results of this run") and f"`{run['commit']}`" in results and "| train@full |" in results

@@ -97,13 +97,13 @@ def test_the_default_steps_are_the_committed_pilots_choice():
     import json
 
     from uwdepth.config import load_params
-    from uwdepth.evaluation.learning_curve import pilot_setting, steps_note
+    from uwdepth.evaluation.learning_curve import holds_for, steps_note
 
     from uwdepth.evaluation.learning_curve import choose_steps, read_val_curves
 
     params = load_params(REPO / "params.yaml")
     choice = json.loads((REPO / "reports" / "pilot" / "choice.json").read_text())
-    assert choice["setting"] == pilot_setting(params) and params.train.steps == choice["steps"]
+    assert holds_for(choice, params) and params.train.steps == choice["steps"]
     # the committed choice is the rule applied to the committed curves, not a number typed in
     again = choose_steps(read_val_curves(REPO / "reports" / "pilot" / "curves", choice["seeds"]), params.pilot.max_steps)
     assert (again.plateau, again.steps) == (choice["plateau"], choice["steps"])

@@ -3,7 +3,7 @@
 # 96x64. The paper's protocol: only the in-air start comes before the rows (pretrain, the analogue of
 # KITTI weights, one start per seed); every row then trains its whole underwater phase with its own
 # loss. The steps per row are the learning-curve pilot's choice (make pilot, reports/pilot/choice.json,
-# README: the protocol), at its constant learning rate: lr_step is the last step, so no drop.
+# docs/results.md#how-many-steps-a-learning-curve-pilot-before-any-verdict), at its constant learning rate: lr_step is the last step, so no drop.
 model:
   encoder: resnet18
   decoder: monodepth2

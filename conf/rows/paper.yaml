@@ -8,5 +8,5 @@ ablations:
   lvw_aug:  {loss: {alpha: 0.1, lvw: {enabled: true}},                  augment: {homomorphic: {enabled: true}}}
   corr_aug: {loss: {alpha: 0.1, corr: {enabled: true}},                 augment: {homomorphic: {enabled: true}}}
   # A control, not a paper row: LVW's pattern with its weights at mean 1 per image, so that the
-  # reprojection term keeps its size against smoothness (README: what LVW does at 96 px).
+  # reprojection term keeps its size against smoothness (docs/results.md#the-protocol-the-papers-per-row).
   lvw_control: {loss: {alpha: 0.1, lvw: {enabled: true, mean_one: true}}}

@@ -145,7 +145,10 @@ class TrainConfig:
     seeds: list[int] = _listed(0, 1, 2, min=0, max=2**32 - 1)  # what torch.manual_seed and numpy take
     checkpoint_every: int = _bounded(100, 1, 10_000_000)
     log_every: int = _bounded(20, 1, 10_000_000)
-    device: Literal["auto", "cpu", "cuda"] = "auto"
+    device: Literal["auto", "cpu", "cuda"] = "cpu"  # auto: CUDA where torch sees a GPU
+    # auto: bf16 autocast on a GPU that has it (Ampere and later), fp16 with a gradient scaler on an
+    # older one, fp32 on the CPU; resolved at the stage's door and recorded in its summary
+    precision: Literal["auto", "bf16", "fp16", "fp32"] = "auto"
     threads: int | None = _bounded(None, 1, 1024)
     workers: int | Literal["auto"] = _bounded("auto", 1, 64)  # a stage's runs (seeds) trained side by side
     init_from: str | None = None
@@ -222,7 +225,9 @@ class HomomorphicConfig:
     order: int = _bounded(2, 1, 16)
     p: float = _bounded(1.0, 0.0, 1.0)
     apply_to: Literal["input", "input_and_target"] = "input"
-    variants: int = _bounded(4, 1, 64)
+    # filtered copies of every training frame that preprocess caches: only apply_to input_and_target
+    # (the authors' variant) reads them; the paper's filters each batch as it is built
+    variants: int = _bounded(0, 0, 64)
 
 
 @dataclass(frozen=True)
@@ -503,6 +508,10 @@ def _check_consistency(params: Params) -> None:
     for name in params.ablations:
         _, augment = params.ablation(name)  # every row's merged sections are validated here, once
         _check_cutoffs(augment, f"ablations.{name}.augment")
+        hom = augment.homomorphic
+        if hom.enabled and hom.apply_to == "input_and_target" and not params.augment.homomorphic.variants:
+            raise ConfigError(f"params.yaml: ablations.{name} filters loss targets too (apply_to: input_and_target), "
+                              "which reads filtered copies from the cache: set augment.homomorphic.variants >= 1")
     ids = params.train.frame_ids
     if len(ids) < 2 or ids[0] != 0 or 0 in ids[1:] or len(set(ids)) != len(ids):
         raise ConfigError("params.yaml: train.frame_ids must start with 0 and list distinct non-zero source offsets, "

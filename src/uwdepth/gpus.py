@@ -23,13 +23,24 @@ LOCK_POLL_S = 1.0  # how often a stage waiting for a GPU looks again
 _held: list[int] = []  # the claimed GPU's lock, open for the process's life: the kernel drops it at exit
 
 
+DRIVER_GPUS = Path("/proc/driver/nvidia/gpus")  # one folder per card, named by its PCI bus id
+
+
 def visible_gpus(environ: dict | None = None) -> list[str]:
     """The GPUs this process may use: CUDA_VISIBLE_DEVICES where it is set, else every GPU
-    nvidia-smi lists (none without nvidia-smi)."""
+    nvidia-smi lists, else (a container without nvidia-smi) every card the driver shows, numbered
+    in PCI bus order as nvidia-smi and CUDA_DEVICE_ORDER=PCI_BUS_ID number them."""
     environ = os.environ if environ is None else environ
     if "CUDA_VISIBLE_DEVICES" in environ:
         return [name.strip() for name in environ["CUDA_VISIBLE_DEVICES"].split(",") if name.strip()]
-    return [line.split(",")[0].strip() for line in nvidia_smi("index").splitlines() if line.strip()]
+    listed = [line.split(",")[0].strip() for line in nvidia_smi("index").splitlines() if line.strip()]
+    if listed:
+        return listed
+    try:
+        cards = [entry for entry in DRIVER_GPUS.iterdir() if entry.is_dir()]
+    except OSError:
+        return []
+    return [str(k) for k in range(len(cards))]
 
 
 def nvidia_smi(fields: str) -> str:

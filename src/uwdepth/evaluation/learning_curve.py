@@ -102,6 +102,22 @@ def pilot_setting(params: Params) -> dict:
         "loss": loss and dataclasses.asdict(loss), "augment": augment and dataclasses.asdict(augment)}))
 
 
+def _shaping(setting: dict) -> dict:
+    """A setting without what shapes no curve: the cached filtered copies, which only the authors'
+    homomorphic variant (apply_to: input_and_target) reads."""
+    augment = setting.get("augment") or {}
+    hom = augment.get("homomorphic") or {}
+    if hom.get("apply_to", "input") == "input":
+        hom = {k: v for k, v in hom.items() if k != "variants"}
+        setting = {**setting, "augment": {**augment, "homomorphic": hom}}
+    return setting
+
+
+def holds_for(choice: dict | None, params: Params) -> bool:
+    """Whether a pilot's choice (reports/pilot/choice.json) was made for this run's setting."""
+    return choice is not None and _shaping(choice.get("setting") or {}) == _shaping(pilot_setting(params))
+
+
 def steps_note(choice: dict | None, params: Params) -> tuple[str, bool]:
     """In words, how this run's train.steps relate to the pilot's choice (reports/pilot/choice.json,
     None when there is none), and whether the run follows it (False: a smoke run or an unpiloted setting,
@@ -110,7 +126,7 @@ def steps_note(choice: dict | None, params: Params) -> tuple[str, bool]:
     if choice is None:
         return (f"No learning-curve pilot was run for this setting (`make pilot`): the rows' {steps} steps were "
                 "not fixed by one.", False)
-    if choice.get("setting") != pilot_setting(params):
+    if not holds_for(choice, params):
         return (f"The learning-curve pilot in reports/pilot/ was run on another setting (data, size, networks or "
                 f"optimiser): the rows' {steps} steps were not fixed by a pilot of this one.", False)
     if params.train.lr_step < steps:

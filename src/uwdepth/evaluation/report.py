@@ -338,6 +338,17 @@ def training_times(summaries: dict[str, dict]) -> list[dict]:
     return rows
 
 
+def compute_used(summaries: dict[str, dict]) -> list[dict]:
+    """The devices and precisions the training stages resolved (each summary's ``compute``), each
+    once: what a run on another machine may differ in while its params read the same."""
+    seen = []
+    for summary in summaries.values():
+        compute = summary.get("compute")
+        if compute and compute not in seen:
+            seen.append(compute)
+    return seen
+
+
 def results_markdown(run: dict, claims: list[dict], checks: list[dict], frame: pd.DataFrame, n_seeds: int,
                      steps_text: str, times: list[dict]) -> str:
     """reports/results.md: every number of this run's results in one generated file, with the run's
@@ -347,7 +358,9 @@ def results_markdown(run: dict, claims: list[dict], checks: list[dict], frame: p
              "Written by the report stage (`uwdepth.evaluation.report.results_markdown`); every figure below is "
              "this run's. Compare your own run with `dvc metrics diff` (reports/metrics/).", "",
              f"- Commit: `{run.get('commit')}`", f"- Machine: {run.get('cpu')}, {run.get('cores')} cores{gpu}, "
-             f"torch {run.get('torch')}", f"- Data: `data/raw` md5 `{run.get('data_raw_md5')}`", "",
+             f"torch {run.get('torch')}", f"- Data: `data/raw` md5 `{run.get('data_raw_md5')}`",
+             "- Trained on: " + ("; ".join(f"{c.get('card') or c.get('device')} in {c.get('precision')}"
+                                          for c in run.get("compute") or []) or "not recorded"), "",
              "## Does the baseline beat the average-scene map?", "", precondition_markdown(claims), steps_text, "",
              ablation_markdown(frame, n_seeds), claims_markdown(claims, checks), "## Training time", "",
              "| stage | runs side by side | longest run, s | frames/s per run |", "|---|---|---|---|"]

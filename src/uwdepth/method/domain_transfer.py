@@ -136,15 +136,16 @@ def _fingerprint(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nd
 
 def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.ndarray, out_dir: Path,
                 checkpoint_dir: Path, log: Callable[[int, dict], None] | None = None,
-                on_start: Callable[[int], None] | None = None, progress: bool = True) -> dict:
-    """Train UW-Net on unpaired underwater frames water [N,H,W,3] uint8 and an RGB-D set
+                on_start: Callable[[int], None] | None = None, progress: bool = True,
+                device: torch.device = torch.device("cpu")) -> dict:
+    """Train UW-Net on ``device`` on unpaired underwater frames water [N,H,W,3] uint8 and an RGB-D set
     (rgb [M,H,W,3] uint8, depth [M,H,W] metres). Writes out_dir/uwnet.pth (both generators) and
     out_dir/model.json; resumes from checkpoint_dir/state.pt written for the same run and data.
     Returns a summary (steps, resumed_from, seconds, frames/s, final loss terms)."""
     if len(water) == 0 or len(rgb) == 0:
         raise UwdepthError("UW-Net needs underwater frames and an RGB-D set; one of them is empty")
     torch.manual_seed(run.seed)
-    nets = run.networks().train()
+    nets = run.networks().to(device).train()
     generators = list(nets.to_rgbd.parameters()) + list(nets.to_water.parameters())
     judges = list(nets.judge_rgbd.parameters()) + list(nets.judge_water.parameters())
     # Adam as the authors' code (TensorFlow defaults beside the learning rate).
@@ -160,7 +161,8 @@ def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nda
         water_t = to_unit(water[w][:, :, ::-1] if flip[0] else water[w])
         rgbd_t = rgbd_batch(rgb[r][:, :, ::-1] if flip[1] else rgb[r], depth[r][:, :, ::-1] if flip[1] else depth[r],
                             run.max_depth)
-        terms = training_step(nets, water_t, rgbd_t, run.cycle_weight, histories, rng, optimizers)
+        terms = training_step(nets, water_t.to(device), rgbd_t.to(device), run.cycle_weight, histories, rng,
+                              optimizers)
         checkpoint.guard(step, all(math.isfinite(v) for v in terms.values()), "UW-Net loss", terms)
         return terms
 
@@ -173,11 +175,12 @@ def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nda
         for opt, saved in zip(optimizers, state["optimizers"]):
             opt.load_state_dict(saved)
         for history, saved in zip(histories, state["histories"]):
-            history.images = list(saved)
+            history.images = [image.to(device) for image in saved]
 
     schedule = Schedule(run.steps, run.checkpoint_every, run.log_every, run.batch_size, desc="uwnet")
     summary = resumable_loop(step_fn, schedule, checkpoint, snapshot, restore, log, on_start, progress)
     out_dir.mkdir(parents=True, exist_ok=True)
+    nets.cpu()
     torch.save({"to_rgbd": nets.to_rgbd.state_dict(), "to_water": nets.to_water.state_dict()}, out_dir / WEIGHTS_FILE)
     (out_dir / "model.json").write_text(json.dumps({"kind": "uwnet", **dataclasses.asdict(run)}, indent=2))
     return summary
@@ -198,11 +201,13 @@ def load_uwnet(folder: Path):
 
 
 @torch.no_grad()
-def predict_depth(to_rgbd: torch.nn.Module, frames: np.ndarray, max_depth: float, batch_size: int = 16) -> np.ndarray:
-    """UW-Net's depth of uint8 frames [N,H,W,3]: the generator's fourth channel in metres of the
-    RGB-D set. Returns [N,H,W] (clamped above 0 so that 1/depth is defined)."""
+def predict_depth(to_rgbd: torch.nn.Module, frames: np.ndarray, max_depth: float, batch_size: int = 16,
+                  device: torch.device = torch.device("cpu")) -> np.ndarray:
+    """UW-Net's depth of uint8 frames [N,H,W,3], computed on ``device``: the generator's fourth channel
+    in metres of the RGB-D set. Returns [N,H,W] (clamped above 0 so that 1/depth is defined)."""
+    to_rgbd = to_rgbd.to(device)
     out = []
     for start in range(0, len(frames), batch_size):
-        rgbd = to_rgbd(to_unit(np.asarray(frames[start:start + batch_size])))
-        out.append(depth_from_channel(rgbd[:, 3], max_depth).clamp_min(1e-3 * max_depth).numpy())
+        rgbd = to_rgbd(to_unit(np.asarray(frames[start:start + batch_size])).to(device))
+        out.append(depth_from_channel(rgbd[:, 3], max_depth).clamp_min(1e-3 * max_depth).cpu().numpy())
     return np.concatenate(out)

@@ -164,9 +164,8 @@ def backward_networks(lanes: NetworkLanes | None, loss: torch.Tensor) -> None:
 def networks_take_alike(model: ModelConfig) -> bool:
     """Whether the depth network takes about as long as the pose network, so that side by side
     neither lane waits long for the other: ResNet-18 with Monodepth2's decoder at the pose network's
-    width (the pose network is a ResNet-18). Measured on 2 cores: 1.08-1.19x at widths 0.25 and 1.0;
-    HRNet-18 with DiffNet's decoder at 128x96 takes 1.8x the pose network's time, and side by side
-    its step was 0.91x (NCHW) to 1.00x (channels_last) of the one after the other (README, Speed)."""
+    width (the pose network is a ResNet-18). HRNet-18 with DiffNet's decoder takes much longer than
+    the pose network, so side by side its step gains nothing (reports/bench.md, the lanes' rows)."""
     return model.encoder == "resnet18" and model.decoder == "monodepth2" and model.width == model.pose_width
 
 

@@ -21,7 +21,7 @@ from typing import Iterator
 from uwdepth.atomic import StagedOutputs, scratch_outputs, stage_outputs
 from uwdepth.config import HardwareConfig
 from uwdepth.errors import ConfigError, UwdepthError
-from uwdepth.gpus import claim_gpu, visible_gpus
+from uwdepth.gpus import visible_gpus
 
 
 def launched_world(environ: dict | None = None) -> int:
@@ -44,11 +44,10 @@ def needs_launch(hardware: HardwareConfig, environ: dict | None = None) -> bool:
 
 def hand_to_ranks(hardware: HardwareConfig, script: Path, script_args: list[str], run_id: str,
                   cuda: bool = False) -> bool:
-    """A training stage's first act after validating its params: claim a GPU of its own where
-    hardware.gpu_locks asks for it, or launch the stage's ranks through torchrun where the settings
+    """A training stage's act after resolving its device (uwdepth.device.claim_compute, which claims
+    a queued experiment's GPU first): launch the stage's ranks through torchrun where the settings
     ask for several (see launch_ranks); cuda: the runs train on GPUs, one per rank on this node.
     True: the ranks have done the stage's work, nothing is left."""
-    claim_gpu(hardware.gpu_locks)
     if not needs_launch(hardware):
         return False
     gpus = visible_gpus()

@@ -110,8 +110,8 @@ class _PhotometricError(torch.autograd.Function):
 
     Autograd would record about forty full-size ops across the moments, SSIM and L1; this
     backward is about twenty, most in place, and one transposed box filter over all nine moment
-    channels (README, Speed). x: [N,B,C,H,W] predictions; y: [B,C,H,W] their target, taking no
-    gradient. Returns [N,B,1,H,W].
+    channels (docs/speed.md#why-the-step-looks-the-way-it-does). x: [N,B,C,H,W] predictions;
+    y: [B,C,H,W] their target, taking no gradient. Returns [N,B,1,H,W].
     """
 
     @staticmethod

@@ -29,7 +29,8 @@ from uwdepth.config import AugmentConfig, LossConfig, ModelConfig, TrainConfig, 
 from uwdepth.data import augment as aug
 from uwdepth.data.cache import Cache, SplitCache
 from uwdepth.data.layout import training_targets
-from uwdepth.device import select_device
+from uwdepth.data.prefetch import BatchPrefetcher
+from uwdepth.device import AUTOCAST, make_deterministic, resolve_precision, select_device
 from uwdepth.errors import UwdepthError
 from uwdepth.method.geometry import backproject, pose_from_parameters, project
 from uwdepth.method.lanes import NetworkLanes, backward_networks, forward_networks, lanes_for
@@ -63,6 +64,7 @@ class RunConfig:
     checkpoint_every: int = _TRAIN.checkpoint_every
     log_every: int = _TRAIN.log_every
     device: str = _TRAIN.device
+    precision: str = _TRAIN.precision
     validate: bool = _TRAIN.validate
     keep: str = _TRAIN.keep
 
@@ -77,7 +79,7 @@ class RunConfig:
                    frame_ids=tuple(train.frame_ids), steps=steps or train.steps, batch_size=train.batch_size,
                    lr=train.lr, lr_step=lr_step or train.lr_step, lr_gamma=train.lr_gamma, seed=seed, use_twin=use_twin,
                    checkpoint_every=train.checkpoint_every, log_every=train.log_every, device=train.device,
-                   validate=train.validate, keep=train.keep)
+                   precision=train.precision, validate=train.validate, keep=train.keep)
 
     def fingerprint(self, data_id: str) -> str:
         """Identifies what a checkpoint was trained for: resuming under another config is refused."""
@@ -201,9 +203,12 @@ def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tu
 
 def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, loss: LossConfig,
                     model: ModelConfig, frame_ids: tuple[int, ...], noise_generator: torch.Generator | None = None,
-                    autocast: bool = False, loss_fn: Callable[..., dict] = self_supervised_loss,
+                    autocast: bool | torch.dtype | None = False, loss_fn: Callable[..., dict] = self_supervised_loss,
                     lanes: NetworkLanes | None = None) -> dict[str, torch.Tensor]:
     """One self-supervised step's loss terms for a batch (see :class:`Batcher`).
+
+    autocast: the networks' autocast type (True: bf16; False or None: none). The loss is computed in
+    fp32 whatever the networks ran in.
 
     All scales and sources are warped in a single ``grid_sample`` call: the
     lower-scale disparities are upsampled to full resolution first (Monodepth2).
@@ -216,7 +221,8 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
     S, n_src = len(SCALES), Fn - 1
     if lanes is not None and autocast:
         raise ValueError("network lanes run without autocast (it does not carry into their threads)")
-    with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=autocast):
+    dtype = autocast if isinstance(autocast, torch.dtype) else torch.bfloat16
+    with torch.autocast(inputs.device.type, dtype=dtype, enabled=bool(autocast)):
         outputs, poses = forward_networks(lanes, lambda: depth_net(inputs[:, 0]),
                                           lambda: predict_poses(pose_net, inputs, frame_ids))
     disps = [outputs[("disp", s)].float() for s in SCALES]
@@ -237,14 +243,32 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
 
 
 # ---------------------------------------------------------------- the loop
-def _distributed(device: torch.device) -> tuple[int, int]:
-    """(rank, world size) under torchrun; (0, 1) otherwise. NCCL only for a CUDA run: it cannot
-    carry CPU tensors, so a CPU run on a host with GPUs takes gloo."""
-    if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
-        if not dist.is_initialized():
-            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
+# How long a rank waits for the others at a collective before the run fails (not NCCL's ten minutes
+# of silence per hang): a checkpoint or a validation pass on rank 0 can take a while at 640x480.
+COLLECTIVE_TIMEOUT_S = 1800
+
+
+def _distributed(device: torch.device) -> tuple[torch.device, int, int]:
+    """(this rank's device, rank, world size) under torchrun; (device, 0, 1) otherwise. A CUDA rank
+    takes its LOCAL_RANK's GPU before the group is made, so NCCL binds to it; NCCL only for a CUDA
+    run: it cannot carry CPU tensors, so a CPU run on a host with GPUs takes gloo."""
+    if "WORLD_SIZE" not in os.environ or int(os.environ["WORLD_SIZE"]) <= 1:
+        return device, 0, 1
+    if device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        torch.cuda.set_device(device)  # NCCL's collectives run on the current device: this rank's own
+    if not dist.is_initialized():
+        import datetime
+
+        timeout = datetime.timedelta(seconds=COLLECTIVE_TIMEOUT_S)
+        if device.type == "cuda":
+            dist.init_process_group("nccl", timeout=timeout, device_id=device)
+        else:
+            dist.init_process_group("gloo", timeout=timeout)
+        import atexit
+
+        atexit.register(dist.destroy_process_group)  # NCCL warns at exit about a group left open
+    return device, dist.get_rank(), dist.get_world_size()
 
 
 def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, init_from: Path | None = None,
@@ -262,12 +286,10 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     networks: train these (e.g. to inspect them afterwards) instead of fresh ones.
     Returns a summary dict (final loss terms, last val scores, kept weights, frames/s, steps, resumed_from).
     """
-    device = select_device(run.device)
-    rank, world = _distributed(device)
-    if device.type == "cuda" and world > 1:
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
-        torch.cuda.set_device(device)  # NCCL's collectives run on the current device: this rank's own
-    opt = _Optimisation.build(run, device, world, init_from, networks)
+    device, rank, world = _distributed(select_device(run.device))
+    precision = resolve_precision(run.precision, device)
+    make_deterministic(device)
+    opt = _Optimisation.build(run, device, world, init_from, networks, precision)
     nets, params = opt.nets, opt.params
     batcher = Batcher(cache.in_air() if run.use_twin else cache.split("train"),
                       {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids, run.augment, in_air=run.use_twin,
@@ -278,7 +300,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
                                   + (_folder_fingerprint(init_from) if init_from is not None else "")
                                   + (f"ranks{world}" if world > 1 else ""))  # rank-split batches: another run
     checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, fingerprint, writes=rank == 0)
-    autocast = device.type == "cuda"
+    autocast = AUTOCAST[precision]
     per_rank = max(1, run.batch_size // world)
     main = rank == 0
     kept = KeptWeights(run.keep)
@@ -305,20 +327,33 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         if on_start is not None:
             on_start(step)
 
-    def step_fn(step: int, lanes: NetworkLanes | None) -> dict:
+    def build_batch(step: int) -> dict:
         rows = batcher.indices(step, per_rank * world, run.seed)[rank * per_rank:(rank + 1) * per_rank]
-        batch = {k: v.to(device, non_blocking=True)
-                 for k, v in batcher.batch(step, per_rank, run.seed, rows, rank).items()}
+        return batcher.batch(step, per_rank, run.seed, rows, rank)
+
+    batches = BatchPrefetcher(build_batch, device)
+
+    def step_fn(step: int, lanes: NetworkLanes | None) -> dict:
+        batch = batches.get(step)
         noise = torch.Generator().manual_seed(hash((run.seed, step)) & 0x7FFFFFFF)
         out = training_losses(opt.depth_model, opt.pose_model, batch, run.loss, run.model, run.frame_ids, noise,
                               autocast, lanes=lanes)
         checkpoint.guard(step, _all_ranks_finite(out["loss"], world), "loss", out)
         opt.optimizer.zero_grad(set_to_none=True)
-        backward_networks(lanes, out["loss"])
+        backward_networks(lanes, opt.scaler.scale(out["loss"]))
+        opt.scaler.unscale_(opt.optimizer)
         grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
-        checkpoint.guard(step, bool(torch.isfinite(grad_norm)), "gradients", out)
-        opt.optimizer.step()
-        opt.scheduler.step()
+        if not opt.scaler.is_enabled():  # fp16's scaler skips a step whose gradients overflowed, and rescales
+            checkpoint.guard(step, bool(torch.isfinite(grad_norm)), "gradients", out)
+        if opt.scaler.is_enabled():
+            scale = opt.scaler.get_scale()
+            opt.scaler.step(opt.optimizer)
+            opt.scaler.update()
+            if opt.scaler.get_scale() >= scale:  # a step the scaler skipped (overflow) leaves the rate as it was
+                opt.scheduler.step()
+        else:
+            opt.optimizer.step()
+            opt.scheduler.step()
         return {k: v.detach() for k, v in out.items()}
 
     def log_step(step: int, metrics: dict) -> None:
@@ -332,7 +367,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         kept.restore(state)
         start_scores.update(state.get("start_val") or {})
 
-    with lanes_for(device, run.model, world) as lanes:  # the networks side by side where that pays
+    with lanes_for(device, run.model, world) as lanes, batches:  # the networks side by side where that pays
         schedule = Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world)
         summary = resumable_loop(partial(step_fn, lanes=lanes), schedule,
                                  checkpoint, snapshot, restore, log_step if log is not None and main else None,
@@ -346,7 +381,12 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
         ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
     if world > 1:
         dist.barrier()  # the weights are written before any rank goes on (a next phase starts from them)
-    return {**summary, "world_size": world, "device": str(device)}
+    return {**summary, "world_size": world, "device": str(device), "precision": precision}
+
+
+def _pinned(batch: dict, device: torch.device) -> dict:
+    """A batch kept in host memory, pinned where it will be copied to a GPU."""
+    return {k: v.pin_memory() for k, v in batch.items()} if device.type == "cuda" else batch
 
 
 def val_set(split: SplitCache, Ks: dict[int, np.ndarray], run: RunConfig, device: torch.device,
@@ -362,11 +402,12 @@ def val_set(split: SplitCache, Ks: dict[int, np.ndarray], run: RunConfig, device
         size = batch_size if blocks is None else max(1, min(batch_size, math.ceil(len(batcher) / blocks)))
         for start in range(0, len(batcher), size):
             rows = np.arange(start, min(start + size, len(batcher)))
-            batches.append({k: v.to(device) for k, v in batcher.batch(0, len(rows), 0, rows).items()})
+            batches.append(_pinned(batcher.batch(0, len(rows), 0, rows), device))
     except UwdepthError:
         pass  # no val frame has all its neighbours: Eigen's errors only
     frames = torch.from_numpy(np.array(split.frames)).permute(0, 3, 1, 2).float().div_(255.0)
-    return ValSet(batches, frames.to(device), None if split.depth is None else np.asarray(split.depth))
+    frames = frames.pin_memory() if device.type == "cuda" else frames
+    return ValSet(batches, frames, None if split.depth is None else np.asarray(split.depth), device)
 
 
 def _val_loss(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, run: RunConfig,
@@ -401,10 +442,11 @@ class _Optimisation:
     params: list
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
+    scaler: torch.amp.GradScaler  # enabled for fp16 only: a pass-through otherwise
 
     @classmethod
     def build(cls, run: RunConfig, device: torch.device, world: int, init_from: Path | None,
-              networks: Networks | None) -> "_Optimisation":
+              networks: Networks | None, precision: str = "fp32") -> "_Optimisation":
         torch.manual_seed(run.seed)
         nets = networks or build_networks(run.model)
         if init_from is not None:
@@ -423,18 +465,22 @@ class _Optimisation:
         params = list(nets.depth.parameters()) + list(nets.pose.parameters())
         optimizer = torch.optim.Adam(params, lr=run.lr)
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=run.lr_step, gamma=run.lr_gamma)
-        return cls(nets, depth_model, pose_model, params, optimizer, scheduler)
+        scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
+        return cls(nets, depth_model, pose_model, params, optimizer, scheduler, scaler)
 
     def snapshot(self) -> dict:
         """What a checkpoint holds of the run beside its step."""
-        return {"depth": self.nets.depth.state_dict(), "pose": self.nets.pose.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
+        state = {"depth": self.nets.depth.state_dict(), "pose": self.nets.pose.state_dict(),
+                 "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
+        return {**state, "scaler": self.scaler.state_dict()} if self.scaler.is_enabled() else state
 
     def restore(self, state: dict) -> None:
         self.nets.depth.load_state_dict(state["depth"])
         self.nets.pose.load_state_dict(state["pose"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        if self.scaler.is_enabled() and "scaler" in state:
+            self.scaler.load_state_dict(state["scaler"])
 
 
 def _all_ranks_finite(loss: torch.Tensor, world: int) -> bool:

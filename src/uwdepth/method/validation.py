@@ -25,11 +25,16 @@ class ValSet:
     """What a validation pass reads, prepared once per run.
 
     batches: loss batches as the Batcher makes them, un-augmented; frames: [N,3,H,W] in [0,1];
-    depth: [N,H,W] metres (0 = none) or None where the split has no ground truth."""
+    depth: [N,H,W] metres (0 = none) or None where the split has no ground truth. They stay in host
+    memory (the whole split at 640x480 is gigabytes): each batch goes to ``device`` as it is scored."""
 
     batches: list[dict]
     frames: torch.Tensor
     depth: np.ndarray | None
+    device: torch.device = torch.device("cpu")
+
+    def batch(self, k: int) -> dict:
+        return {key: value.to(self.device, non_blocking=True) for key, value in self.batches[k].items()}
 
 
 @torch.no_grad()
@@ -53,16 +58,16 @@ def validation_pass(depth_net: torch.nn.Module, pose_net: torch.nn.Module, val: 
         scores = {}
         if val.batches:
             sizes = [b["inputs"].shape[0] for b in val.batches]
-            total = sum(float(batch_loss(depth_net, pose_net, b)) * n for b, n in zip(val.batches, sizes))
+            total = sum(float(batch_loss(depth_net, pose_net, val.batch(k))) * n for k, n in enumerate(sizes))
             scores["loss"] = total / sum(sizes)
             if label_free is not None and val.depth is None:
-                blocks = [float(label_free(depth_net, pose_net, b)) for b in val.batches]
+                blocks = [float(label_free(depth_net, pose_net, val.batch(k))) for k in range(len(sizes))]
                 scores["label_free"] = float(np.dot(blocks, sizes) / sum(sizes))
                 scores["label_free_blocks"] = blocks
         if val.depth is not None and metrics is not None:
             rows = []
             for start in range(0, len(val.frames), chunk):
-                disp = depth_net(val.frames[start:start + chunk])[("disp", 0)].float()
+                disp = depth_net(val.frames[start:start + chunk].to(val.device))[("disp", 0)].float()
                 pred = to_depth(disp)[:, 0].cpu().numpy()
                 rows += [metrics(gt, p) for gt, p in zip(val.depth[start:start + chunk], pred)]
             for key in VAL_METRICS:

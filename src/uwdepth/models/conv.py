@@ -2,9 +2,9 @@
 
 On CPU, oneDNN's weight-gradient kernel is slow when the gradient reduces over few output
 positions and many weight rows, worst on channels_last tensors: ResNet-18's last stage at 64x96
-input (512 channels on a 2x3 map, batch 8) takes 19-41 ms there against 3-4 ms as an unfold and
-one GEMM, and a decoder's 512-to-256 layer on 6x8 maps 10 ms against 5 (README, Speed;
-reports/bench.md times the whole step with and without it). :class:`Conv2d` takes that route
+input (512 channels on a 2x3 map, batch 8) runs several times faster as an unfold and one GEMM
+(docs/speed.md#why-the-step-looks-the-way-it-does; reports/bench.md times the whole step with and
+without it). :class:`Conv2d` takes that route
 only for such shapes and is ``torch.nn.Conv2d`` everywhere else: same parameters, same state-dict
 keys, same forward. The gradients differ from oneDNN's by rounding only. Symbolic tracing
 (torch.fx) and forward-mode AD are not supported on the route; nothing here uses them.
