@@ -54,11 +54,13 @@ pilot: setup
 # Quality parity with Monodepth2's own training step (reports/parity.md): the baseline recipe at full
 # width, both codes from the same weights on the same batches; PARITY_STEPS per seed
 # (docs/results.md#quality-parity-with-the-original-code).
+# First the two steps side by side for PARITY_LOCKSTEP steps (reports/parity_lockstep.md).
 PARITY_STEPS ?= 600
 PARITY_SEEDS ?= 0 1
+PARITY_LOCKSTEP ?= 300
 parity: $(VENV)/.installed-test
 	$(BIN)/dvc repro preprocess
-	$(BIN)/python -m uwdepth.tools.parity --steps $(PARITY_STEPS) --seeds $(PARITY_SEEDS)
+	$(BIN)/python -m uwdepth.tools.parity --lockstep $(PARITY_LOCKSTEP) --steps $(PARITY_STEPS) --seeds $(PARITY_SEEDS)
 
 # Own footage on rendered dives unlike the benchmark (reports/footage_trial.md): the README's footage
 # command (README.md#your-own-footage) on each, its start and published model scored on the dive's
@@ -76,7 +78,7 @@ bench: $(VENV)/.installed-test
 # Without a GPU: one line, nothing written.
 GPU_CHECK := -m uwdepth.tools.gpu_check --out reports
 gpu-check:
-	@if $(PYTHON) -c "import torch, cv2, yaml, tqdm" 2>/dev/null; then \
+	@if $(PYTHON) -c "import torch, cv2, yaml, tqdm; assert tuple(map(int, torch.__version__.split('.')[:2])) >= (2, 6)" 2>/dev/null; then \
 	  PYTHONPATH=src $(PYTHON) $(GPU_CHECK); \
 	else $(MAKE) --no-print-directory $(VENV)/.installed-test && $(BIN)/python $(GPU_CHECK); fi
 

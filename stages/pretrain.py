@@ -52,7 +52,7 @@ def main(argv=None):
         return
     train = compute.applied_to(params.train)
     cfg = params.pretrain
-    cache = Cache("data/cache")
+    cache = Cache("data/cache", verify=launched_rank() == 0)  # one rank hashes the cache, not every one
     # Monodepth2's own recipe in both phases: alpha 0.15, no underwater additions (their settings at
     # defaults, so that changing them does not invalidate the starts).
     loss = LossConfig(alpha=0.15, smoothness=params.loss.smoothness, automask=params.loss.automask)

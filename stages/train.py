@@ -28,7 +28,7 @@ def main(argv=None):
                      cuda=compute.device.type == "cuda"):
         return
     train = compute.applied_to(params.train)
-    cache = Cache("data/cache")
+    cache = Cache("data/cache", verify=launched_rank() == 0)  # one rank hashes the cache, not every one
     workers, threads, gpus = plan_stage(len(train.seeds), train.device, params.hardware, train.workers, train.threads)
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
     runs = [RunConfig.from_config(train, params.model, loss, augment, seed, scale=scale) for seed in train.seeds]

@@ -175,7 +175,7 @@ def test_a_failed_rename_puts_every_old_output_back(tmp_path, monkeypatch, excha
         return real(source, destination, target, exchange)
 
     monkeypatch.setattr(atomic, "_rename", flaky)
-    with pytest.raises(OSError):
+    with pytest.raises(atomic.UwdepthError, match=r"cannot publish it \(No space left on device\); nothing was replaced"):
         with atomic.stage_outputs() as out:
             (out.dir(tmp_path / "a") / "f.txt").write_text("new a")
             out.write_text(tmp_path / "b.json", "new b")
@@ -359,3 +359,26 @@ def test_another_users_leftover_is_left_alone(tmp_path):
     with atomic.atomic_dir(tmp_path / "models") as out:
         (out / "f").write_text("ours")
     assert (planted / "f").read_text() == "theirs" and (tmp_path / "models" / "f").read_text() == "ours"
+
+
+def test_a_staging_marker_is_never_seen_unlocked_or_unwritten(tmp_path):
+    """A writer locks and writes its marker under another name, then renames it: a cleaner looking at
+    the folder at any moment finds no marker, or a locked one. One killed before the rename leaves a
+    folder holding only that file, which the next writer removes."""
+    folder, fd = atomic._make_staging(atomic.resolve_target(tmp_path / "out"))
+    try:
+        assert sorted(p.name for p in folder.iterdir()) == [atomic.STAGING_MARKER]
+        assert atomic._claim_leftover(folder, tmp_path / "out") is None and folder.exists()  # live: left alone
+    finally:
+        os.close(fd)
+    killed = tmp_path / ".tmp-out~0123456789abcdef"
+    killed.mkdir()
+    (killed / atomic.UNFINISHED_MARKER).write_text("")
+    atomic.clear_stale(tmp_path / "out")
+    assert not killed.exists() and not folder.exists()
+
+
+def test_an_output_below_a_file_is_one_line(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(atomic.UwdepthError, match="cannot create this folder for x"):
+        atomic.atomic_write_text(tmp_path / "afile" / "x", "y")

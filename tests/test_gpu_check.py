@@ -30,6 +30,7 @@ def _fake_cuda(monkeypatch, peaks):
     monkeypatch.setattr(gpu_check, "PAPER_SIZE", (64, 64, 1))
     monkeypatch.setattr(gpu_check, "LOADER_STEPS", 2)
     monkeypatch.setattr(gpu_check, "RESUME_STEPS", 4)
+    monkeypatch.setattr(gpu_check, "has_native_bf16", lambda device: True)
 
 
 def test_end_to_end_on_a_faked_gpu_it_measures_everything_and_writes_as_it_goes(tmp_path, capsys, monkeypatch):
@@ -51,17 +52,20 @@ def test_end_to_end_on_a_faked_gpu_it_measures_everything_and_writes_as_it_goes(
         torch.set_num_threads(threads)
     out = capsys.readouterr().out
     assert [line.split(" (")[0] for line in out.splitlines()[1:-1]] == [
-        "default_fp32", "default_bf16", "paper_fp32", "paper_bf16", "loader", "resume", "device_order", "pipeline"]
+        "default_fp32", "default_bf16", "default_fp16", "paper_fp32", "paper_bf16", "paper_fp16", "loader", "resume",
+        "device_order", "pipeline"]
     assert set(written[0]) >= {"default_fp32", "paper_bf16", "loader", "resume", "device_order"}
     text = (tmp_path / "bench_gpu.md").read_text()
     assert text.startswith("# GPU check: torch's name (nvidia-smi: NVIDIA Fake 80GB, NVIDIA Fake 80GB)")
-    assert peaks == ["reset"] * 4
-    for what in ("default step, fp32, with Adam (64x32, batch 2)", "default step, bf16", "paper configuration, fp32",
-                 "paper configuration, bf16, with Adam (64x64, batch 1)"):
+    assert peaks == ["reset"] * 6
+    for what in ("default step, fp32, with Adam (64x32, batch 2)", "default step, bf16", "default step, fp16",
+                 "paper configuration, fp32", "paper configuration, bf16, with Adam (64x64, batch 1)"):
         line = next(line for line in text.splitlines() if what in line)
         assert "peak 3072 MB" in line and float(line.split("|")[2].split()[0]) > 0
     results = json.loads((tmp_path / "bench_gpu.json").read_text())
     assert results["loader"]["steps"] == 2 and results["loader"]["precision"] == "fp32"  # auto on the CPU underneath
+    assert results["loader"]["bare_seconds_per_step"] == results["paper_fp32"]["seconds_per_step"]
+    assert "train(), paper configuration, fp32, 2 steps" in text
     assert results["resume"]["resumed_from"] == 2 and results["resume"]["identical"]  # the CPU keeps bit-identity
     assert "claimed 0, torch sees 1, same card as nvidia-smi: True" in text
     assert "| default pipeline, hardware=gpu, a tenth of its steps | failed: RuntimeError: dvc exp run failed |" in text
@@ -76,3 +80,9 @@ def test_the_pipeline_runs_a_tenth_of_the_default_schedule():
     expected = [f"{section}.{key}={params[section][key] // 10}" for section in ("train", "pretrain")
                 for key in ("steps", "lr_step")]
     assert args[1::2] == expected
+
+
+def test_a_card_without_bf16_skips_its_bf16_step(monkeypatch):
+    monkeypatch.setattr(gpu_check, "has_native_bf16", lambda device: False)
+    result = gpu_check.step_speed(gpu_check.ModelConfig(), (32, 64, 2), "bf16", 1, torch.device("cpu"))
+    assert result["skipped"] == "this card has no bf16"

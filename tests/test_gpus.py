@@ -332,11 +332,16 @@ def test_gpus_are_counted_without_nvidia_smi(tmp_path, monkeypatch):
 
     monkeypatch.delenv("CUDA_VISIBLE_DEVICES", raising=False)
     monkeypatch.setattr(gpus.shutil, "which", lambda name: None)
-    monkeypatch.setattr(gpus, "DRIVER_GPUS", tmp_path)
+    monkeypatch.setattr(gpus, "DRIVER_GPUS", tmp_path / "proc")
+    monkeypatch.setattr(gpus, "DEVICE_NODES", tmp_path / "dev")
+    (tmp_path / "dev").mkdir()
     assert gpus.visible_gpus() == []
-    for bus in ("0000:41:00.0", "0000:01:00.0"):
-        (tmp_path / bus).mkdir()
-    assert gpus.visible_gpus() == ["0", "1"]
+    for bus in ("0000:41:00.0", "0000:01:00.0", "0000:81:00.0"):
+        (tmp_path / "proc" / bus).mkdir(parents=True)
+    assert gpus.visible_gpus() == ["0", "1", "2"]  # the host's cards
+    for node in ("nvidia0", "nvidia1", "nvidiactl", "nvidia-uvm"):
+        (tmp_path / "dev" / node).write_text("")
+    assert gpus.visible_gpus() == ["0", "1"]  # the ones this container was given
 
 
 def test_fp16_trains_with_a_gradient_scaler_and_resumes_with_it(tiny_cache, tmp_path, monkeypatch):
@@ -407,3 +412,23 @@ def test_the_val_split_stays_in_host_memory(tiny_cache):
     assert val.batches and val.frames.device.type == "cpu"
     assert all(v.device.type == "cpu" for b in val.batches for v in b.values())
     assert val.device == meta and val.batch(0)["inputs"].device == meta
+
+
+def test_fp16_gradients_that_are_non_finite_at_every_scale_stop_the_run(tiny_cache, tmp_path, monkeypatch):
+    """A gradient that is NaN whatever the loss scale (no overflow) makes the scaler skip every step
+    and halve its scale: below one the run stops as a non-finite gradient does in fp32, instead of
+    publishing untrained weights."""
+    from uwdepth.config import AugmentConfig, LossConfig
+    from uwdepth.data.cache import Cache
+    from uwdepth.method import train as training
+
+    monkeypatch.setattr(training, "resolve_precision", lambda choice, device: "fp16")
+    monkeypatch.setattr(training, "lanes_for", lambda *args: _no_lanes())
+    model = ModelConfig(width=0.25, pose_width=0.25)
+    nets = build_networks(model)
+    next(nets.depth.parameters()).register_hook(lambda grad: grad * float("nan"))
+    run = training.RunConfig(model=model, loss=LossConfig(), augment=AugmentConfig(), steps=30, batch_size=2,
+                             checkpoint_every=10, log_every=5, device="cpu")
+    with pytest.raises(UwdepthError, match=r"non-finite gradients at every fp16 loss scale"):
+        training.train(run, Cache(tiny_cache / "cache"), tmp_path / "m", tmp_path / "ck", progress=False,
+                       networks=nets)

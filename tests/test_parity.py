@@ -81,3 +81,14 @@ def test_parity_writes_both_sides_and_an_interval(parity_data, tmp_path):
     again = parity.parity([0], steps=1, batch_size=2, lr=1e-4, work=tmp_path / "work", data=parity_data)
     assert again["seeds"]["s0"]["uwdepth"]["frames_per_s"] > 0  # a second run trains anew, not resumes
     assert "| s1 | monodepth2 |" in parity.markdown(result, "a CPU")
+
+
+def test_the_two_steps_agree_step_by_step_from_the_same_weights(parity_data, tmp_path):
+    """Lockstep: at step 0 the two losses and gradient norms are one computation (float32 rounding);
+    the report names the step where they part, or says they did not."""
+    result = parity.run_lockstep(0, steps=3, batch_size=2, lr=1e-4, work=tmp_path, data=parity_data)
+    summary, rows = result["summary"], result["rows"]
+    assert summary["agree_at_start"], summary
+    assert [r["step"] for r in rows] == [0, 1, 2] and all(r["loss_rel_diff"] < parity.PARTED for r in rows)
+    text = parity.lockstep_markdown(result, "a CPU")
+    assert "They agree at step 0" in text and "stay within" in text and text.count("\n| ") == 4

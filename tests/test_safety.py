@@ -164,16 +164,22 @@ def test_an_out_with_dot_dot_is_refused_and_a_killed_rerun_deletes_nothing(tmp_p
 
 def test_a_folder_named_like_a_staging_folder_survives_predict(tmp_path, tiny_model):
     """`.tmp-out1~mine` holds the user's notes and no marker of ours: `predict --out out1` leaves it
-    alone and says so, however often it runs."""
+    alone and says so, however often it runs, also after a run the fault hook killed right after its
+    first rename (which leaves a staging folder of ours beside it, removed by the rerun)."""
     mine = tmp_path / ".tmp-out1~mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("mine")
     frames = _frames(tmp_path / "dive")
+    killed = _uwdepth("predict", frames, "--model", tiny_model, "--out", "out1", cwd=tmp_path,
+                      env={"UWDEPTH_PUBLISH_FAULT": "1", "UWDEPTH_PUBLISH_FAULT_ROOT": str(tmp_path)})
+    assert killed.returncode == -9 or killed.returncode == 137, killed.stderr
+    assert len(list(tmp_path.glob(".tmp-out1~*"))) == 2  # ours and the user's
     for _ in range(2):
         result = _uwdepth("predict", frames, "--model", tiny_model, "--out", "out1", cwd=tmp_path)
         assert result.returncode == 0, result.stderr
         assert "has no .uwdepth-staging; left alone" in result.stderr
     assert (mine / "notes.txt").read_text() == "mine" and (tmp_path / "out1" / "depth" / "f0.png").exists()
+    assert list(tmp_path.glob(".tmp-out1~*")) == [mine]
 
 
 def test_out_inside_an_input_and_stray_fault_variables_change_nothing(tmp_path, tiny_model):
@@ -183,7 +189,7 @@ def test_out_inside_an_input_and_stray_fault_variables_change_nothing(tmp_path, 
     result = _uwdepth("predict", frames, "--model", tiny_model, "--out", tiny_model / "sub", cwd=tmp_path)
     assert result.returncode == 1 and "lies inside the input" in result.stderr
     for stray in ({"UWDEPTH_PUBLISH_FAULT": "1"},
-                  {"UWDEPTH_PUBLISH_FAULT": "pause:1", "UWDEPTH_PUBLISH_FAULT_ROOT": str(tiny_model)}):
+                  {"UWDEPTH_PUBLISH_FAULT": "1", "UWDEPTH_PUBLISH_FAULT_ROOT": str(tiny_model)}):
         result = _uwdepth("predict", frames, "--model", tiny_model, "--out", "out", cwd=tmp_path, env=stray)
         assert result.returncode == 0, result.stderr
 
@@ -366,6 +372,38 @@ def test_decoded_bytes_not_pixels_are_capped_in_bounded_memory(tmp_path, tiny_mo
     assert re.search(message, result.stderr), result.stderr
     peak_kb = int(result.stderr.split("peak_kb ")[-1])
     assert peak_kb < 1_500_000, peak_kb
+
+
+def _png(colour: int, bits: int, transparency: bool = False, width: int = 40, height: int = 30) -> bytes:
+    """A PNG of zeros of the given colour type, with a tRNS chunk before its pixels if asked."""
+    import zlib
+
+    channels = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}[colour]
+    raw = b"".join(b"\x00" + bytes(width * channels * bits // 8) for _ in range(height))
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    body = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, colour, 0, 0, 0))
+    body += chunk(b"PLTE", bytes(12)) if colour == 3 else b""
+    body += chunk(b"tRNS", bytes({3: 4, 2: 6, 0: 2}[colour])) if transparency else b""
+    return body + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+
+
+@pytest.mark.parametrize("content", [
+    _png(4, 16), _png(4, 8), _png(3, 8, transparency=True), _png(2, 8, transparency=True), _png(0, 16, True),
+    _png(2, 8), _png(6, 16), cv2.imencode(".jpg", np.zeros((30, 40, 3), np.uint8), [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1]
+    .tobytes()], ids=["grey-alpha16", "grey-alpha8", "palette-trns", "rgb-trns", "grey-trns", "rgb", "rgba16",
+                      "progressive-jpeg"])
+def test_the_decoded_bytes_read_from_a_header_are_never_fewer_than_opencv_decodes(tmp_path, content):
+    """Grey and alpha decodes to four channels, so does a tRNS chunk; a progressive JPEG holds its
+    coefficients beside the image: the estimate counts what OpenCV allocates, or more."""
+    from uwdepth.data.image_size import image_header
+
+    path = tmp_path / "frame.png"
+    path.write_bytes(content)
+    decoded = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert image_header(path).decoded_bytes >= decoded.nbytes
 
 
 def _jpeg_after_metadata(width, height, metadata):

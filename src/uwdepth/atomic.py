@@ -1,23 +1,16 @@
 """Outputs that are old or new, never half written, and leftovers removed only when they prove they are ours.
 
-Every output is resolved once (:func:`resolve_target`) and that one path is used for every check and
-every rename. It is built in a staging folder beside it, ``.tmp-<name>~<token>/``, which first gets a
-marker (``.uwdepth-staging``: the output's name and the random token the folder is named with), locked
-by its writer, and then the output itself, ``new``. :func:`stage_outputs` publishes all of a stage's
-outputs once every one is complete:
-
-- ``new`` and the target trade places in one rename (Linux's RENAME_EXCHANGE), so a reader, or a kill,
-  finds the old output or the new one. Where the filesystem cannot exchange two paths, the target
-  first moves into the staging folder as ``old``: a kill between the two renames leaves the target
-  absent, and the next writer of that output puts ``old`` back before it starts.
-- An error while publishing swaps back what was already swapped: the outputs are all old. Under
-  ``dvc repro``, which deletes a stage's outputs before running it and runs it again until its
-  command finishes, that means complete or absent.
-- A leftover staging folder of a killed writer is removed by the next writer of the same output only
-  if it proves it is ours: a folder this user owns, its marker a plain file naming that output and the
-  token the folder is named with, and no live process holding the marker's lock. Anything else with
-  such a name is left alone and named in a warning (an empty folder is removed: nothing is lost).
-- A target that is a symbolic link stays one: the output is published at the link's target.
+Every output is resolved once (:func:`resolve_target`); that path is used for every check and rename.
+It is built in a staging folder beside it, ``.tmp-<name>~<token>/``: a locked marker first
+(``.uwdepth-staging``: the output's name and the folder's token), then the output, ``new``.
+:func:`stage_outputs` swaps every output of a stage in once all are complete: ``new`` and the target
+trade places in one rename (Linux's RENAME_EXCHANGE), or, where the filesystem cannot, the target
+first moves into the staging folder as ``old``, which the next writer puts back if a kill left the
+target missing. An error swaps back what was swapped. A leftover is removed (or its ``old`` put back)
+only if this user owns it, its marker names that output and the folder's token, and no live
+process holds the marker's lock; anything else is left alone with a warning. A target that is a
+symbolic link stays one: the output is published at the link's target. docs/faults.md says what
+this promises under ``dvc repro`` and alone.
 """
 
 from __future__ import annotations
@@ -44,11 +37,11 @@ from uwdepth.textfiles import to_json
 # for another's (".tmp-lvw~" vs ".tmp-lvw_aug~").
 STAGING, MARK = ".tmp-", "~"
 STAGING_MARKER = ".uwdepth-staging"
+UNFINISHED_MARKER = STAGING_MARKER + ".new"  # locked and written under this name, then renamed
 NEW, OLD, TRASH = "new", "old", "trash"  # inside a staging folder
 
-# For tests: "<n>" ends the process right after the n-th rename of a publish, "pause:<n>" sleeps a
-# minute there (for a test that kills from outside). It acts only on outputs inside the folder that
-# FAULT_ROOT_ENV names, so a stray variable in a user's environment does nothing.
+# For tests: "<n>" ends the process right after the n-th rename of a publish. It acts only on outputs
+# inside the folder that FAULT_ROOT_ENV names, so a stray variable in a user's environment does nothing.
 # UWDEPTH_NO_EXCHANGE=1 takes the two-rename path (safe anywhere: what filesystems without exchange get).
 FAULT_ENV, FAULT_ROOT_ENV = "UWDEPTH_PUBLISH_FAULT", "UWDEPTH_PUBLISH_FAULT_ROOT"
 NO_EXCHANGE_ENV = "UWDEPTH_NO_EXCHANGE"
@@ -75,21 +68,29 @@ def _marker_text(where: Path, token: str) -> str:
 
 
 def _make_staging(where: Path) -> tuple[Path, int]:
-    """A new staging folder beside ``where`` and an open descriptor locking its marker."""
+    """A new staging folder beside ``where`` and an open descriptor locking its marker. The marker is
+    locked and written under another name first and then renamed (the lock goes with the file), so
+    no other process ever sees it unlocked or unwritten."""
     for _ in range(100):
         token = secrets.token_hex(8)
         folder = where.parent / f"{STAGING}{where.name}{MARK}{token}"
         try:
             os.mkdir(folder)
+            fd = os.open(folder / UNFINISHED_MARKER, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
         except FileExistsError:
             continue
-        try:
-            fd = os.open(folder / STAGING_MARKER, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
         except FileNotFoundError:  # another writer's tidying took the folder while it was still empty
             continue
-        with contextlib.suppress(OSError):  # a filesystem without locks: leftovers then stay (clear_stale)
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            raise UwdepthError(f"{where.parent}: cannot create a staging folder there ({err.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)  # nobody else opens this name: at once, unless locks are unsupported
+        except OSError as err:
+            if err.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EBADF, errno.EINVAL):
+                raise
+            # a filesystem without locks: a writer's folder cannot be told from a dead one's (clear_stale)
         os.write(fd, _marker_text(where, token).encode())
+        os.rename(folder / UNFINISHED_MARKER, folder / STAGING_MARKER)
         return folder, fd
     raise UwdepthError(f"{where}: could not create a staging folder beside it")
 
@@ -103,6 +104,14 @@ def _claim_leftover(folder: Path, where: Path) -> int | None:
         return None
     try:
         fd = os.open(folder / STAGING_MARKER, os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except FileNotFoundError:
+        if [p.name for p in folder.iterdir()] == [UNFINISHED_MARKER]:  # a writer killed before its marker was
+            with contextlib.suppress(OSError):                        # written: nothing in it but that
+                (folder / UNFINISHED_MARKER).unlink()
+                folder.rmdir()
+            return None
+        _warn(f"{folder}: named like a staging folder of {where.name}, but has no {STAGING_MARKER}; left alone")
+        return None
     except OSError:
         _warn(f"{folder}: named like a staging folder of {where.name}, but has no {STAGING_MARKER}; left alone")
         return None
@@ -116,8 +125,15 @@ def _claim_leftover(folder: Path, where: Path) -> int | None:
         _warn(f"{folder}: left by an earlier writer, or in use: this filesystem cannot tell (no file locks "
               "here); remove it yourself once no uwdepth command runs")
         return None
-    marker = os.fstat(fd)
-    if not S_ISREG(marker.st_mode) or marker.st_uid != os.geteuid() or folder.stat().st_uid != os.geteuid() \
+    try:
+        marker, named, owner = os.fstat(fd), os.lstat(folder / STAGING_MARKER), os.lstat(folder).st_uid
+    except OSError:  # removed meanwhile by another writer's tidying
+        os.close(fd)
+        return None
+    if (marker.st_dev, marker.st_ino) != (named.st_dev, named.st_ino):  # replaced between the open and the lock
+        os.close(fd)
+        return None
+    if not S_ISREG(marker.st_mode) or marker.st_uid != os.geteuid() or owner != os.geteuid() \
             or marker.st_size > 4096 or os.read(fd, 4096).decode("utf-8", "replace") != _marker_text(where, token):
         os.close(fd)
         _warn(f"{folder}: its {STAGING_MARKER} is not one uwdepth wrote for {where.name}, or another user's; "
@@ -180,14 +196,13 @@ def _fsync(path: Path) -> None:
 
 
 def _fsync_tree(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        for root, _, files in os.walk(path):
-            for name in files:
-                if not os.path.islink(os.path.join(root, name)):
-                    _fsync(Path(root) / name)
-            _fsync(Path(root))
-    elif path.exists() and not path.is_symlink():
-        _fsync(path)
+    """Flush a staged file, or every file (links aside) and folder of a staged folder, to disk."""
+    if not path.is_dir() or path.is_symlink():
+        return None if path.is_symlink() or not path.exists() else _fsync(path)
+    for root, _, files in os.walk(path):
+        for name in (n for n in files if not os.path.islink(os.path.join(root, n))):
+            _fsync(Path(root) / name)
+        _fsync(Path(root))
 
 
 _renames = 0  # renames of the publish in progress, for FAULT_ENV
@@ -203,15 +218,9 @@ def _rename(source: Path, destination: Path, target: Path, exchange: bool = Fals
     else:
         os.rename(source, destination)
     _renames += 1
-    plan, root = os.environ.get(FAULT_ENV, ""), os.environ.get(FAULT_ROOT_ENV, "")
-    if plan and root and Path(os.path.realpath(root)) in target.parents \
-            and plan.removeprefix("pause:") == str(_renames):
-        if plan.startswith("pause:"):
-            import time
-
-            time.sleep(60)
-        else:
-            os._exit(137)
+    root = os.environ.get(FAULT_ROOT_ENV)
+    if os.environ.get(FAULT_ENV) == str(_renames) and root and Path(os.path.realpath(root)) in target.parents:
+        os._exit(137)
     return True
 
 
@@ -247,7 +256,8 @@ def _swap_in(folder: Path, target: Path) -> Path | None:
     try:
         _rename(folder / NEW, target, target)
     except BaseException:
-        os.rename(folder / OLD, target)
+        with contextlib.suppress(OSError):  # else it stays at old, and the next writer puts it back
+            os.rename(folder / OLD, target)
         raise
     return folder / OLD
 
@@ -281,7 +291,11 @@ class StagedOutputs:
         where = resolve_target(target)
         if where in self._staged:
             raise ValueError(f"{target} is staged twice")
-        where.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            where.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:  # a file on the way, a permission
+            raise UwdepthError(f"{where.parent}: cannot create this folder for {where.name} ({err.strerror})") \
+                from None
         clear_stale(where)
         self._staged[where] = _make_staging(where)
         payload = self._staged[where][0] / NEW
@@ -304,31 +318,40 @@ class StagedOutputs:
         """Swap every staged output in: all of them, or (on an error) none. Every staged copy is
         flushed to disk first, every target folder after."""
         global _renames
-        _renames, swapped = 0, []
+        _renames, swapped, current = 0, [], None
         try:
-            for folder, _ in self._staged.values():
+            for current, (folder, _) in self._staged.items():
                 _fsync_tree(folder / NEW)
-            for target, (folder, _) in self._staged.items():
-                if os.path.islink(target):  # never swap through a link that appeared while the output was built
-                    raise UwdepthError(f"{target}: became a link while it was being written; nothing replaced")
-                swapped.append((target, folder, _swap_in(folder, target)))
+            for current, (folder, _) in self._staged.items():
+                if os.path.islink(current):  # never swap through a link that appeared while the output was built
+                    raise UwdepthError(f"{current}: became a link while it was being written; nothing replaced")
+                swapped.append((current, folder, _swap_in(folder, current)))
             for folder in {t.parent for t in self._staged}:
                 _fsync(folder)
-            for target, folder, old in swapped:
+            for current, folder, old in swapped:
                 if self._vet_old is not None and old is not None:
-                    self._vet_old(target, old)
-        except BaseException:
+                    self._vet_old(current, old)
+        except BaseException as err:
             for target, folder, old in reversed(swapped):
-                _swap_back(folder, target, old)
+                with contextlib.suppress(OSError):  # each output on its own: a failure leaves the others undone
+                    _swap_back(folder, target, old)
             self.discard()
+            if isinstance(err, OSError):  # a full disk, a permission: one line, not a traceback
+                raise UwdepthError(f"{current}: cannot publish it ({err.strerror or err}); nothing was replaced") \
+                    from None
             raise
         self.discard()
 
     def discard(self) -> None:
-        """Remove every staging folder (after a publish, with the old copies in them)."""
-        for folder, fd in self._staged.values():
+        """Remove every staging folder (after a publish, with the old copies in them). A folder
+        whose old copy could not be put back stays, for the next writer of the output to restore."""
+        for target, (folder, fd) in self._staged.items():
             try:
-                _remove_staging(folder)
+                if os.path.lexists(folder / OLD) and not os.path.lexists(target):
+                    _warn(f"{target}: its previous copy could not be put back; the next write of it restores "
+                          f"it from {folder}")
+                else:
+                    _remove_staging(folder)
             finally:
                 os.close(fd)
         self._staged.clear()

@@ -30,9 +30,12 @@ def select_device(choice: str) -> torch.device:
 
 
 def has_native_bf16(device: torch.device) -> bool:
-    """Whether the card computes bf16 in hardware (compute capability 8.0, Ampere, and later); older
-    cards (V100, T4, RTX 20xx) lack it and emulate it slowly, if at all."""
-    return device.type == "cuda" and torch.cuda.get_device_capability(device)[0] >= 8
+    """Whether every card this process sees computes bf16 in hardware (compute capability 8.0, Ampere,
+    and later: seeds side by side may land on any of them); older cards (V100, T4, RTX 20xx) lack it
+    and emulate it slowly, if at all."""
+    if device.type != "cuda":
+        return False
+    return min(torch.cuda.get_device_capability(k)[0] for k in range(max(1, torch.cuda.device_count()))) >= 8
 
 
 def resolve_precision(choice: str, device: torch.device) -> str:
@@ -78,16 +81,19 @@ def claim_compute(device_choice: str, precision_choice: str = "auto", gpu_locks:
     return Compute(device, resolve_precision(precision_choice, device))
 
 
-def make_deterministic(device: torch.device) -> None:
+def make_deterministic(device: torch.device, precision: str = "fp32") -> None:
     """Ask CUDA for its deterministic kernels (cuDNN's fixed algorithms, cuBLAS's fixed workspace).
-    Where none exists (grid_sample's and bilinear upsampling's backward add with atomics), torch
-    keeps the fast one; docs/gpus.md says what that leaves of "the same seed, the same weights"."""
+    Where none exists (the backward of grid_sample, bilinear upsampling and reflection padding adds
+    with atomics), torch keeps the fast one; docs/gpus.md says what that leaves of "the same seed,
+    the same weights". fp32 means fp32: TF32 matrix products are turned off for it."""
     if device.type != "cuda":
         return
     torch.backends.cudnn.benchmark = False
     torch.backends.cudnn.deterministic = True
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = precision != "fp32"
     import warnings
 
     torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.utils.deterministic.fill_uninitialized_memory = False  # deterministic mode would NaN-fill every empty()
     # warn_only warns at every call of an op without a deterministic kernel; docs/gpus.md names them
     warnings.filterwarnings("ignore", message=r".*does not have a deterministic implementation.*")

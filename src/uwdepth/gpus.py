@@ -23,13 +23,15 @@ LOCK_POLL_S = 1.0  # how often a stage waiting for a GPU looks again
 _held: list[int] = []  # the claimed GPU's lock, open for the process's life: the kernel drops it at exit
 
 
-DRIVER_GPUS = Path("/proc/driver/nvidia/gpus")  # one folder per card, named by its PCI bus id
+DRIVER_GPUS = Path("/proc/driver/nvidia/gpus")  # one folder per card on the host, named by its PCI bus id
+DEVICE_NODES = Path("/dev")  # /dev/nvidia<N>: the cards a container was given
 
 
 def visible_gpus(environ: dict | None = None) -> list[str]:
     """The GPUs this process may use: CUDA_VISIBLE_DEVICES where it is set, else every GPU
-    nvidia-smi lists, else (a container without nvidia-smi) every card the driver shows, numbered
-    in PCI bus order as nvidia-smi and CUDA_DEVICE_ORDER=PCI_BUS_ID number them."""
+    nvidia-smi lists, else (a container without nvidia-smi) the cards whose device node the
+    container has, or every card the driver shows, numbered in PCI bus order as nvidia-smi and
+    CUDA_DEVICE_ORDER=PCI_BUS_ID number them. MIG instances are named only by CUDA_VISIBLE_DEVICES."""
     environ = os.environ if environ is None else environ
     if "CUDA_VISIBLE_DEVICES" in environ:
         return [name.strip() for name in environ["CUDA_VISIBLE_DEVICES"].split(",") if name.strip()]
@@ -37,7 +39,8 @@ def visible_gpus(environ: dict | None = None) -> list[str]:
     if listed:
         return listed
     try:
-        cards = [entry for entry in DRIVER_GPUS.iterdir() if entry.is_dir()]
+        nodes = [entry for entry in DEVICE_NODES.iterdir() if re.fullmatch(r"nvidia\d+", entry.name)]
+        cards = nodes or [entry for entry in DRIVER_GPUS.iterdir() if entry.is_dir()]
     except OSError:
         return []
     return [str(k) for k in range(len(cards))]

@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import BinaryIO
 
 _JPEG_FRAME_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+# Progressive frames: libjpeg keeps every coefficient (16 bits a sample) beside the decoded image.
+_JPEG_PROGRESSIVE = {0xC2, 0xC6, 0xCA, 0xCE}
 # Segments libjpeg reads before the frame header: tables, restart interval, APPn and comments. Any
 # other byte pair there (FF 00 included, which libjpeg skips as garbage) makes the size unknowable.
 _JPEG_SEGMENTS = {0xC4, 0xCC, 0xDB, 0xDD, *range(0xE0, 0xF0), 0xFE}
@@ -33,11 +35,12 @@ class ImageHeader:
     channels: int = 3
     bits: int = 8
     floating: bool = False
+    copies: int = 1  # images' worth the decoder holds at once (a progressive JPEG keeps its coefficients)
 
     @property
     def decoded_bytes(self) -> int:
-        """What the samples take once decoded (a sample of under 8 bits decodes to a byte)."""
-        return self.width * self.height * self.channels * max(1, (self.bits + 7) // 8)
+        """What decoding takes (a sample of under 8 bits decodes to a byte)."""
+        return self.width * self.height * self.channels * max(1, (self.bits + 7) // 8) * self.copies
 
 
 def image_header(path: str | Path) -> ImageHeader | None:
@@ -57,13 +60,32 @@ def image_size(path: str | Path) -> tuple[int, int] | None:
     return None if header is None else (header.width, header.height)
 
 
-_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # colour type: grey, RGB, palette (decodes to RGB), grey+alpha, RGBA
+# Channels OpenCV decodes a PNG colour type to: grey, RGB, palette (as RGB), grey+alpha (as RGBA),
+# RGBA; a transparency chunk (tRNS) before the pixels makes any of them RGBA.
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 4, 6: 4}
+_PNG_MAX_CHUNKS = 10_000
+
+
+def _png_header(handle: BinaryIO, head: bytes) -> ImageHeader:
+    width, height, bits, colour = struct.unpack(">IIBB", head[16:26])
+    channels = _PNG_CHANNELS.get(colour, 4)
+    at = 8
+    for _ in range(_PNG_MAX_CHUNKS):  # the chunks before the pixels: is there a tRNS?
+        handle.seek(at)
+        length, kind = struct.unpack(">I4s", handle.read(8))
+        if kind == b"tRNS":
+            channels = 4
+        if kind in (b"IDAT", b"IEND"):
+            break
+        at += 12 + length
+    else:
+        channels = 4  # too many chunks to read: assume the most
+    return ImageHeader(width, height, channels, bits)
 
 
 def _header(handle: BinaryIO, head: bytes) -> ImageHeader | None:
     if head.startswith(b"\x89PNG\r\n\x1a\n") and head[12:16] == b"IHDR":
-        width, height, bits, colour = struct.unpack(">IIBB", head[16:26])
-        return ImageHeader(width, height, _PNG_CHANNELS.get(colour, 4), bits)
+        return _png_header(handle, head)
     if head.startswith(b"\xff\xd8"):
         return _jpeg_header(handle)
     if head[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
@@ -97,7 +119,7 @@ def _jpeg_header(handle: BinaryIO) -> ImageHeader | None:
         (length,) = struct.unpack(">H", handle.read(2))
         if marker[1] in _JPEG_FRAME_MARKERS:
             bits, height, width, channels = struct.unpack(">BHHB", handle.read(6))
-            return ImageHeader(width, height, channels, bits)
+            return ImageHeader(width, height, channels, bits, copies=3 if marker[1] in _JPEG_PROGRESSIVE else 1)
         if marker[1] not in _JPEG_SEGMENTS or length < 2:
             return None
         at += 2 + length

@@ -182,6 +182,11 @@ class Batcher:
 
 
 # ---------------------------------------------------------------- the step
+def _upcast(t: torch.Tensor) -> torch.Tensor:
+    """An autocast output in fp32 for the geometry and the loss (float32 and float64 as they are)."""
+    return t.float() if t.dtype in (torch.float16, torch.bfloat16) else t
+
+
 def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tuple[int, ...]) -> list[torch.Tensor]:
     """Target-to-source transforms for every source.
 
@@ -197,7 +202,7 @@ def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tu
     pairs = [torch.cat([inputs[:, j], target], 1) if fid < 0 else torch.cat([target, inputs[:, j]], 1)
              for j, fid in sources]
     axis_angle, translation = pose_net(torch.cat(pairs), pairs=len(pairs))
-    return [pose_from_parameters(axis_angle[k * B:(k + 1) * B].float(), translation[k * B:(k + 1) * B].float(),
+    return [pose_from_parameters(_upcast(axis_angle[k * B:(k + 1) * B]), _upcast(translation[k * B:(k + 1) * B]),
                                  invert=fid < 0) for k, (_, fid) in enumerate(sources)]
 
 
@@ -225,7 +230,7 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
     with torch.autocast(inputs.device.type, dtype=dtype, enabled=bool(autocast)):
         outputs, poses = forward_networks(lanes, lambda: depth_net(inputs[:, 0]),
                                           lambda: predict_poses(pose_net, inputs, frame_ids))
-    disps = [outputs[("disp", s)].float() for s in SCALES]
+    disps = [_upcast(outputs[("disp", s)]) for s in SCALES]
     full = torch.cat([d if d.shape[-2:] == (H, W) else
                       F.interpolate(d, size=(H, W), mode="bilinear", align_corners=False) for d in disps])
     _, depth = disp_to_depth(full, model.min_depth, model.max_depth)  # [S*B,1,H,W]
@@ -243,6 +248,10 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
 
 
 # ---------------------------------------------------------------- the loop
+# fp16's gradient scaler halves its scale at every overflow; below this the gradients are non-finite
+# unscaled, which no scale mends.
+MIN_LOSS_SCALE = 1.0
+
 # How long a rank waits for the others at a collective before the run fails (not NCCL's ten minutes
 # of silence per hang): a checkpoint or a validation pass on rank 0 can take a while at 640x480.
 COLLECTIVE_TIMEOUT_S = 1800
@@ -288,7 +297,7 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     """
     device, rank, world = _distributed(select_device(run.device))
     precision = resolve_precision(run.precision, device)
-    make_deterministic(device)
+    make_deterministic(device, precision)
     opt = _Optimisation.build(run, device, world, init_from, networks, precision)
     nets, params = opt.nets, opt.params
     batcher = Batcher(cache.in_air() if run.use_twin else cache.split("train"),
@@ -351,6 +360,8 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
             opt.scaler.update()
             if opt.scaler.get_scale() >= scale:  # a step the scaler skipped (overflow) leaves the rate as it was
                 opt.scheduler.step()
+            # gradients that overflow even unscaled are not an fp16 overflow but non-finite: stop, as fp32 does
+            checkpoint.guard(step, opt.scaler.get_scale() >= MIN_LOSS_SCALE, "gradients at every fp16 loss scale", out)
         else:
             opt.optimizer.step()
             opt.scheduler.step()
@@ -384,11 +395,6 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     return {**summary, "world_size": world, "device": str(device), "precision": precision}
 
 
-def _pinned(batch: dict, device: torch.device) -> dict:
-    """A batch kept in host memory, pinned where it will be copied to a GPU."""
-    return {k: v.pin_memory() for k, v in batch.items()} if device.type == "cuda" else batch
-
-
 def val_set(split: SplitCache, Ks: dict[int, np.ndarray], run: RunConfig, device: torch.device,
             batch_size: int = 16, gaps: dict[str, int] | None = None, blocks: int | None = None) -> ValSet:
     """The val split as a validation pass reads it: every target with its neighbours in loss batches
@@ -402,11 +408,10 @@ def val_set(split: SplitCache, Ks: dict[int, np.ndarray], run: RunConfig, device
         size = batch_size if blocks is None else max(1, min(batch_size, math.ceil(len(batcher) / blocks)))
         for start in range(0, len(batcher), size):
             rows = np.arange(start, min(start + size, len(batcher)))
-            batches.append(_pinned(batcher.batch(0, len(rows), 0, rows), device))
+            batches.append(batcher.batch(0, len(rows), 0, rows))
     except UwdepthError:
         pass  # no val frame has all its neighbours: Eigen's errors only
     frames = torch.from_numpy(np.array(split.frames)).permute(0, 3, 1, 2).float().div_(255.0)
-    frames = frames.pin_memory() if device.type == "cuda" else frames
     return ValSet(batches, frames, None if split.depth is None else np.asarray(split.depth), device)
 
 

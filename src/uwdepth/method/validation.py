@@ -34,7 +34,8 @@ class ValSet:
     device: torch.device = torch.device("cpu")
 
     def batch(self, k: int) -> dict:
-        return {key: value.to(self.device, non_blocking=True) for key, value in self.batches[k].items()}
+        # ordinary (unpinned) memory: pinning the whole split would lock gigabytes; a pass copies each once
+        return {key: value.to(self.device) for key, value in self.batches[k].items()}
 
 
 @torch.no_grad()

@@ -34,7 +34,7 @@ import torch
 
 from uwdepth.atomic import atomic_write_json, atomic_write_text
 from uwdepth.config import AugmentConfig, LossConfig, ModelConfig, SyntheticConfig, load_params
-from uwdepth.device import AUTOCAST
+from uwdepth.device import AUTOCAST, has_native_bf16, make_deterministic
 from uwdepth.errors import run_cli
 from uwdepth.gpus import nvidia_smi
 from uwdepth.machine import describe_machine, git_commit
@@ -49,7 +49,7 @@ LOADER_STEPS = 100
 RESUME_STEPS = 20  # stopped after the checkpoint at half of them
 STEP_SHARE = 10  # the pipeline runs a tenth of its steps
 SCHEDULE_KEYS = ("train.steps", "train.lr_step", "pretrain.steps", "pretrain.lr_step")
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "fp16")  # bf16 is skipped on a card without it
 
 
 def gpu_device() -> torch.device:
@@ -71,9 +71,12 @@ def _sync(device: torch.device) -> None:
 
 def step_speed(model: ModelConfig, size: tuple[int, int, int], precision: str, rounds: int,
                device: torch.device) -> dict:
-    """One training step with Adam (forward, backward, optimizer) on a random batch [B,3,3,H,W]:
-    median s/step over ``rounds`` after two warm-ups, frames/s, peak memory."""
+    """One training step with Adam (forward, backward, optimizer; fp16 through a gradient scaler, as
+    training runs it) on a random batch [B,3,3,H,W]: median s/step over ``rounds`` after two
+    warm-ups, frames/s, peak memory."""
     height, width, batch = size
+    if precision == "bf16" and not has_native_bf16(device):
+        return {"skipped": "this card has no bf16", "size": f"{width}x{height}, batch {batch}"}
     from uwdepth.models.build import build_networks
 
     torch.manual_seed(0)
@@ -83,6 +86,7 @@ def step_speed(model: ModelConfig, size: tuple[int, int, int], precision: str, r
     data = {k: v.to(device) for k, v in _synthetic_batch(batch, height, width).items()}
     params = list(nets.depth.parameters()) + list(nets.pose.parameters())
     optimizer = torch.optim.Adam(params, lr=1e-4)
+    scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
     torch.cuda.reset_peak_memory_stats(device)
     times = []
     for k in range(rounds + 2):
@@ -90,8 +94,9 @@ def step_speed(model: ModelConfig, size: tuple[int, int, int], precision: str, r
         loss = training_losses(nets.depth, nets.pose, data, BENCH_LOSS, model, (0, -1, 1),
                                torch.Generator().manual_seed(k), autocast=AUTOCAST[precision])["loss"]
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
         _sync(device)
         times.append(time.perf_counter() - start)
     seconds = float(np.median(times[2:]))
@@ -132,8 +137,9 @@ def loader_cost(cache_root: Path, bare_s: float, work: Path, device: torch.devic
     summary = train(run, Cache(cache_root), work / "weights", work / "checkpoint", progress=False)
     seconds = time.perf_counter() - start
     per_step = summary["seconds"] / steps if "seconds" in summary else seconds / steps
+    share = max(0.0, 1 - bare_s / per_step) if np.isfinite(bare_s) else None
     return {"steps": steps, "precision": summary["precision"], "wall_s": seconds, "seconds_per_step": per_step,
-            "bare_seconds_per_step": bare_s, "loader_share": max(0.0, 1 - bare_s / per_step)}
+            "bare_seconds_per_step": bare_s, "loader_share": share}
 
 
 class _Stop(Exception):
@@ -178,8 +184,8 @@ print(json.dumps({"claimed": os.environ["CUDA_VISIBLE_DEVICES"], "torch_sees": t
 def device_order(work: Path) -> dict:
     """A process claiming a GPU through a lock folder (hardware.gpu_locks) sees that GPU alone; its
     UUID against nvidia-smi's for the claimed index."""
+    # CUDA_VISIBLE_DEVICES kept: the probe claims among the cards this machine gave the check
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO / "src"), os.environ.get("PYTHONPATH")]))}
-    env.pop("CUDA_VISIBLE_DEVICES", None)
     result = subprocess.run([sys.executable, "-c", PROBE, str(work / "locks")], env=env, capture_output=True,
                             text=True, timeout=120)
     if result.returncode != 0:
@@ -240,9 +246,10 @@ def report_markdown(card: str, results: dict) -> str:
                 lines.append(f"| {what}, {precision}, with Adam ({r.get('size', '')}) | " + _figure(
                     r, lambda r: f"{r['frames_per_s']:.1f} frames/s, {r['seconds_per_step']:.3f} s/step, "
                                  f"peak {r['peak_memory_mb']:.0f} MB") + " |")
-    rows = {"loader": ("train(), paper configuration, bf16, {steps} steps", lambda r: (
-                f"{r['seconds_per_step']:.3f} s/step against {r['bare_seconds_per_step']:.3f} bare: "
-                f"{100 * r['loader_share']:.0f} % of the step is the loader")),
+    rows = {"loader": ("train(), paper configuration, {precision}, {steps} steps", lambda r: (
+                f"{r['seconds_per_step']:.3f} s/step against {r['bare_seconds_per_step']:.3f} bare: " + (
+                    f"{100 * r['loader_share']:.0f} % of the step is the loader" if r["loader_share"] is not None
+                    else "the bare step was not measured"))),
             "resume": ("a kill after the checkpoint and a resume, default networks", lambda r: (
                 "weights identical" if r["identical"] else f"weights differ by at most {r['max_abs_diff']:.2e}")),
             "device_order": ("a claimed GPU is the one the process sees", lambda r: (
@@ -251,7 +258,7 @@ def report_markdown(card: str, results: dict) -> str:
                 f"{r['total_s'] / 60:.1f} min wall"))}
     for key, (what, line) in rows.items():
         if key in results:
-            title = what.format(**{"steps": LOADER_STEPS, **results[key]})
+            title = what.format(**{"steps": LOADER_STEPS, "precision": "?", **results[key]})
             lines.append(f"| {title} | {_figure(results[key], line)} |")
     stages = results.get("pipeline", {}).get("stages")
     if stages:
@@ -269,7 +276,10 @@ def main(argv=None) -> int:
         print(f"no GPU: torch {torch.__version__} sees no CUDA device (CUDA build: {torch.version.cuda or 'none'}); "
               "nothing measured, nothing written")
         return 0
+    os.environ.setdefault("CUDA_DEVICE_ORDER", "PCI_BUS_ID")  # as a stage's claim_compute sets them
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     device, card = gpu_device(), card_name()
+    make_deterministic(device)  # as train() runs: the bare steps and train() in the same mode
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"gpu-check on {card}, with {sys.executable} (torch {torch.__version__})", flush=True)
@@ -283,8 +293,10 @@ def main(argv=None) -> int:
             cache["root"] = rendered_cache(work / "data", *PAPER_SIZE[:2])
         return cache["root"]
 
-    def bare_paper_step() -> float:
-        return results.get("paper_bf16", {}).get("seconds_per_step", float("nan"))
+    def bare_paper_step() -> float:  # the bare step in the precision train() resolves to here
+        from uwdepth.device import resolve_precision
+
+        return results.get(f"paper_{resolve_precision('auto', device)}", {}).get("seconds_per_step", float("nan"))
 
     steps: list[tuple[str, Callable[[], dict]]] = [
         *((f"default_{p}", lambda p=p: step_speed(ModelConfig(), DEFAULT_SIZE, p, args.rounds, device))

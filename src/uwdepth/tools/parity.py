@@ -17,6 +17,7 @@ the seeds, the training run being the unit. Needs the pipeline's data/cache, dat
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import shutil
 import sys
@@ -35,7 +36,7 @@ from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.evaluation import evaluate
 from uwdepth.evaluation.claims import run_level_interval
 from uwdepth.machine import describe_machine
-from uwdepth.method.train import Batcher, RunConfig, train
+from uwdepth.method.train import Batcher, RunConfig, train, training_losses
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models.build import build_networks, model_info
 from uwdepth.tools.bench.monodepth2 import monodepth2_imports
@@ -143,6 +144,114 @@ def train_monodepth2(trainer_module, run: RunConfig, cache: Cache, init: Path, o
             "final_loss": float(losses["loss"].detach())}
 
 
+# Where the two steps agree: at step 0 they are one computation in float32, so their relative
+# differences are of the order of its rounding, the gradient's (a sum over millions of weights, by
+# other kernels: uwdepth's SSIM backward and weight-gradient route) larger than the loss's. "Parted"
+# is the first step whose loss differs by more than PARTED.
+AGREE = {"loss": 1e-5, "grad_norm": 1e-4}
+PARTED = 1e-3
+
+
+def _grad_norm(params: list[torch.Tensor]) -> float:
+    return float(torch.sqrt(sum((p.grad.double() ** 2).sum() for p in params if p.grad is not None)))
+
+
+@contextlib.contextmanager
+def _monodepth2_as_meant(trainer_module):
+    """Monodepth2's warp with align_corners=True, as its (W - 1) normalisation means it (torch >= 1.3
+    defaults to False), and its .cuda() tie-break noise kept on the CPU."""
+    sample, cuda = torch.nn.functional.grid_sample, torch.Tensor.cuda
+    trainer_module.F.grid_sample = lambda *a, **k: sample(*a, **{**k, "align_corners": True})
+    torch.Tensor.cuda = lambda self, *a, **k: self
+    try:
+        yield
+    finally:
+        trainer_module.F.grid_sample, torch.Tensor.cuda = sample, cuda
+
+
+def lockstep(trainer_module, run: RunConfig, cache: Cache, init: Path) -> list[dict]:
+    """Both steps side by side from the same weights on the same batch k at step k, each then taking
+    its own Adam step: per step, each side's loss and gradient norm (before its step) and their
+    relative differences. uwdepth's side is the training step as train() runs it (channels_last
+    networks, training_losses, backward, Adam at a constant rate)."""
+    t = monodepth2_trainer(trainer_module, run, cache.height, cache.width, init)
+    theirs = [p for m in t.models.values() for p in m.parameters()]
+    nets = build_networks(run.model)
+    ckpt.load_weights(init, nets.depth, nets.pose)
+    for net in (nets.depth, nets.pose):
+        net.to(memory_format=torch.channels_last).train()
+    ours = list(nets.depth.parameters()) + list(nets.pose.parameters())
+    optimizers = torch.optim.Adam(theirs, lr=run.lr), torch.optim.Adam(ours, lr=run.lr)
+    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
+                      run.augment)
+    rows = []
+    with _monodepth2_as_meant(trainer_module):
+        for step in range(run.steps):
+            batch = batcher.batch(step, run.batch_size, run.seed)
+            loss_m = t.process_batch(monodepth2_inputs(batch, run.frame_ids))[1]["loss"]
+            loss_u = training_losses(nets.depth, nets.pose, batch, run.loss, run.model, run.frame_ids,
+                                     torch.Generator().manual_seed(step))["loss"]
+            for optimizer, loss in zip(optimizers, (loss_m, loss_u)):
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+            norms = _grad_norm(theirs), _grad_norm(ours)
+            for optimizer in optimizers:
+                optimizer.step()
+            losses = float(loss_m.detach()), float(loss_u.detach())
+            rows.append({"step": step, "loss_monodepth2": losses[0], "loss_uwdepth": losses[1],
+                         "loss_rel_diff": abs(losses[1] - losses[0]) / abs(losses[0]),
+                         "grad_norm_monodepth2": norms[0], "grad_norm_uwdepth": norms[1],
+                         "grad_norm_rel_diff": abs(norms[1] - norms[0]) / norms[0]})
+    return rows
+
+
+def first_step_in_float64(trainer_module, run: RunConfig, cache: Cache, init: Path) -> dict:
+    """Step 0 of :func:`lockstep` with both sides in float64: where the float32 difference is rounding,
+    it falls to float64's; a real difference in the computation stays."""
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)  # Monodepth2 makes its transforms in the default type
+    try:
+        return _first_step(trainer_module, run, cache, init)
+    finally:
+        torch.set_default_dtype(default)
+
+
+def _first_step(trainer_module, run: RunConfig, cache: Cache, init: Path) -> dict:
+    t = monodepth2_trainer(trainer_module, run, cache.height, cache.width, init)
+    for module in t.models.values():
+        module.double()
+    t.backproject_depth = {0: t.backproject_depth[0].double()}
+    t.project_3d = {0: t.project_3d[0].double()}
+    nets = build_networks(run.model)
+    ckpt.load_weights(init, nets.depth, nets.pose)
+    nets.depth.double().train()
+    nets.pose.double().train()
+    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
+                      run.augment)
+    batch = {k: v.double() for k, v in batcher.batch(0, run.batch_size, run.seed).items()}
+    with _monodepth2_as_meant(trainer_module):
+        loss_m = t.process_batch(monodepth2_inputs(batch, run.frame_ids))[1]["loss"]
+        loss_u = training_losses(nets.depth, nets.pose, batch, run.loss, run.model, run.frame_ids,
+                                 torch.Generator().manual_seed(0))["loss"]
+    loss_m.backward()
+    loss_u.backward()
+    norms = (_grad_norm([p for m in t.models.values() for p in m.parameters()]),
+             _grad_norm(list(nets.depth.parameters()) + list(nets.pose.parameters())))
+    losses = float(loss_m.detach()), float(loss_u.detach())
+    return {"loss_rel_diff": abs(losses[1] - losses[0]) / abs(losses[0]),
+            "grad_norm_rel_diff": abs(norms[1] - norms[0]) / norms[0]}
+
+
+def lockstep_summary(rows: list[dict]) -> dict:
+    """Whether the steps agree at the start (within AGREE) and the first step they part (PARTED)."""
+    parted = next((r["step"] for r in rows if r["loss_rel_diff"] > PARTED), None)
+    first = rows[0]
+    agree = first["loss_rel_diff"] <= AGREE["loss"] and first["grad_norm_rel_diff"] <= AGREE["grad_norm"]
+    return {"agree_at_start": agree,
+            "first_step_rel_diff": {"loss": first["loss_rel_diff"], "grad_norm": first["grad_norm_rel_diff"]},
+            "parted_at": parted, "steps": len(rows), "agree": AGREE, "parted": PARTED}
+
+
 def score(folder: Path, cache: Cache, raw: Path, splits: Path) -> dict:
     """The evaluate stage's metrics of one model folder on the test split (scene_r included)."""
     _, scenes = layout.load_dataset(raw)
@@ -207,6 +316,57 @@ def markdown(result: dict, cpu: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def lockstep_markdown(result: dict, cpu: str) -> str:
+    """reports/parity_lockstep.md: both steps side by side, step by step, and where they part."""
+    s, rows = result["summary"], result["rows"]
+    start = s["first_step_rel_diff"]
+    tolerance = f"tolerances {s['agree']['loss']:g} and {s['agree']['grad_norm']:g}"
+    verdict = (f"They agree at step 0 (relative difference of the loss {start['loss']:.1e}, of the gradient norm "
+               f"{start['grad_norm']:.1e}; {tolerance})" if s["agree_at_start"] else
+               f"They do NOT agree at step 0 (relative difference of the loss {start['loss']:.1e}, of the gradient "
+               f"norm {start['grad_norm']:.1e}; {tolerance})")
+    f64 = s.get("first_step_float64")
+    rounding = "" if f64 is None else (
+        f" In float64, step 0's relative differences are {f64['loss_rel_diff']:.1e} (loss) and "
+        f"{f64['grad_norm_rel_diff']:.1e} (gradient norm): "
+        + ("the float32 difference is rounding." if f64["grad_norm_rel_diff"] < 1e-9 else
+           "a difference that float64 does not remove, so not rounding alone."))
+    parted = (f"the losses part (relative difference above {s['parted']:g}) at step {s['parted_at']}" if
+              s["parted_at"] is not None else f"the losses stay within {s['parted']:g} for all {s['steps']} steps")
+    lines = ["# Quality parity, step by step: Monodepth2's Trainer.process_batch against uwdepth's step", "",
+             f"The baseline recipe at full width, {result['size'][0]}x{result['size'][1]}, batch "
+             f"{result['batch_size']}, Adam at a constant {result['lr']:g}, seed {result['seed']}: both from the same "
+             "random weights, on batch k at step k, each taking its own optimizer step. Monodepth2's warp samples "
+             "with align_corners=True, as its (W - 1) normalisation means it. "
+             f"{result['threads']} threads; {cpu}. Generated by `make parity`.", "",
+             f"{verdict}; {parted}.{rounding} From step 1 on each side trains its own weights, so a difference "
+             "at step 0 grows as training amplifies it: the curves part gradually rather than at a step that "
+             "changes the computation.", "",
+             "| step | loss, Monodepth2 | loss, uwdepth | relative difference | gradient norm, Monodepth2 | "
+             "gradient norm, uwdepth | relative difference |", "|---|---|---|---|---|---|---|"]
+    shown = {r["step"] for r in rows if r["step"] % max(1, len(rows) // 20) == 0} | {rows[-1]["step"]}
+    if s["parted_at"] is not None:
+        shown.add(s["parted_at"])
+    for r in rows:
+        if r["step"] in shown:
+            lines.append(f"| {r['step']} | {r['loss_monodepth2']:.6f} | {r['loss_uwdepth']:.6f} | "
+                         f"{r['loss_rel_diff']:.1e} | {r['grad_norm_monodepth2']:.5f} | {r['grad_norm_uwdepth']:.5f} | "
+                         f"{r['grad_norm_rel_diff']:.1e} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_lockstep(seed: int, steps: int, batch_size: int, lr: float, work: Path, data: Path = Path("data")) -> dict:
+    cache = Cache(data / "cache")
+    run = baseline_run(seed, steps, batch_size, lr)
+    init = initial_weights(run, cache, work / f"lockstep_s{seed}" / "init")
+    with monodepth2_imports() as trainer_module:
+        rows = lockstep(trainer_module, run, cache, init)
+        in_float64 = first_step_in_float64(trainer_module, run, cache, init)
+    return {"seed": seed, "steps": steps, "batch_size": batch_size, "lr": lr, "size": [cache.width, cache.height],
+            "threads": torch.get_num_threads(), "summary": {**lockstep_summary(rows), "first_step_float64": in_float64},
+            "rows": rows}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
@@ -215,17 +375,29 @@ def main(argv=None) -> int:
     parser.add_argument("--lr", type=float, default=2e-4)
     parser.add_argument("--work", type=Path, default=Path("data/parity"))
     parser.add_argument("--out", type=Path, default=Path("reports"))
+    parser.add_argument("--lockstep", type=int, default=0, metavar="STEPS",
+                        help="first compare the two steps side by side for STEPS steps (the first seed)")
+    parser.add_argument("--only-lockstep", action="store_true", help="then stop (no trained comparison)")
     args = parser.parse_args(argv)
     if not (Path("data") / "cache").is_dir():
         raise UwdepthError("data/cache: missing; run `dvc repro preprocess` first")
+    machine = describe_machine()
+    cpu = f"{machine['cpu']}, {machine['cores']} cores, torch {machine['torch']}"
     try:
+        if args.lockstep:
+            steps = run_lockstep(args.seeds[0], args.lockstep, args.batch_size, args.lr, args.work)
+            atomic_write_text(args.out / "parity_lockstep.json", to_json({**steps, "machine": machine}))
+            atomic_write_text(args.out / "parity_lockstep.md", lockstep_markdown(steps, cpu))
+            s = steps["summary"]
+            print(f"parity: step by step, agree at step 0: {s['agree_at_start']}; parted at step {s['parted_at']} "
+                  f"-> {args.out}/parity_lockstep.md")
+            if args.only_lockstep:
+                return 0
         result = parity(args.seeds, args.steps, args.batch_size, args.lr, args.work)
     except ImportError as err:
         raise UwdepthError(f"the monodepth2 package is not installed ({err}); `pip install -e '.[test]'`") from None
-    machine = describe_machine()
     atomic_write_text(args.out / "parity.json", to_json({**result, "machine": machine}))
-    atomic_write_text(args.out / "parity.md", markdown(result, f"{machine['cpu']}, {machine['cores']} cores, "
-                                                               f"torch {machine['torch']}"))
+    atomic_write_text(args.out / "parity.md", markdown(result, cpu))
     d = result["difference_uwdepth_minus_monodepth2"]["abs_rel"]
     print(f"parity: AbsRel uwdepth - Monodepth2 {d['mean']:+.4f} over {len(args.seeds)} seed(s) "
           f"-> {args.out}/parity.md")
