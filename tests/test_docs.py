@@ -70,12 +70,16 @@ def figures_not_held(page_text: str, code_text: str) -> list[str]:
     return found
 
 
-def test_readme_and_docs_hold_no_decimal_figure_outside_generated_blocks_and_the_history():
+def unheld_in_pages(check) -> dict[str, list[str]]:
+    """check(page text, code text) over README and every docs page but the history: what it finds."""
     code = _code_text()
     pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-    found = {str(p.relative_to(REPO)): figures_not_held(p.read_text(), code)
-             for p in pages if str(p.relative_to(REPO)) != HISTORY}
-    assert {page: figures for page, figures in found.items() if figures} == {}
+    found = {str(p.relative_to(REPO)): check(p.read_text(), code) for p in pages if str(p.relative_to(REPO)) != HISTORY}
+    return {page: figures for page, figures in found.items() if figures}
+
+
+def test_readme_and_docs_hold_no_decimal_figure_outside_generated_blocks_and_the_history():
+    assert unheld_in_pages(figures_not_held) == {}
 
 
 def test_the_figure_check_tells_a_measurement_from_a_setting():
@@ -154,11 +158,7 @@ def sized_figures_not_held(page_text: str, code_text: str) -> list[str]:
 
 
 def test_readme_and_docs_hold_no_hand_written_size_or_duration_outside_the_history():
-    code = _code_text()
-    pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-    found = {str(p.relative_to(REPO)): sized_figures_not_held(p.read_text(), code)
-             for p in pages if str(p.relative_to(REPO)) != HISTORY}
-    assert {page: figures for page, figures in found.items() if figures} == {}
+    assert unheld_in_pages(sized_figures_not_held) == {}
 
 
 def test_the_size_check_tells_a_measurement_from_a_setting():
