@@ -184,21 +184,6 @@ def test_a_failed_rename_puts_every_old_output_back(tmp_path, monkeypatch, excha
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "c.json"]
 
 
-def test_an_old_copy_is_vetted_before_it_goes_and_put_back_when_refused(tmp_path):
-    (tmp_path / "out").mkdir()
-    (tmp_path / "out" / "mine.txt").write_text("added while the new copy was built")
-
-    def refuse(target, old):
-        if (old / "mine.txt").exists():
-            raise atomic.UwdepthError(f"{target}: holds mine.txt")
-
-    with pytest.raises(atomic.UwdepthError, match="holds mine.txt"):
-        with atomic.stage_outputs(vet_old=refuse) as out:
-            (out.dir(tmp_path / "out") / "new.txt").write_text("new")
-    assert [p.name for p in (tmp_path / "out").iterdir()] == ["mine.txt"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-
-
 def test_an_output_that_becomes_a_link_while_it_is_built_is_not_replaced(tmp_path):
     home = tmp_path / "home" / "important"
     home.mkdir(parents=True)

@@ -84,62 +84,68 @@ def _make_staging(where: Path) -> tuple[Path, int]:
         except OSError as err:
             raise UwdepthError(f"{where.parent}: cannot create a staging folder there ({err.strerror})") from None
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX)  # nobody else opens this name: at once, unless locks are unsupported
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)  # nobody else opens this name: at once, unless locks are unsupported
+            except OSError as err:
+                if err.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EBADF, errno.EINVAL):
+                    raise
+                # a filesystem without locks: a writer's folder cannot be told from a dead one's (clear_stale)
+            os.write(fd, _marker_text(where, token).encode())
+            os.rename(folder / UNFINISHED_MARKER, folder / STAGING_MARKER)
+            return folder, fd
+        except FileNotFoundError:  # taken meanwhile by another writer's tidying: try another folder
+            os.close(fd)
         except OSError as err:
-            if err.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EBADF, errno.EINVAL):
-                raise
-            # a filesystem without locks: a writer's folder cannot be told from a dead one's (clear_stale)
-        os.write(fd, _marker_text(where, token).encode())
-        os.rename(folder / UNFINISHED_MARKER, folder / STAGING_MARKER)
-        return folder, fd
+            os.close(fd)
+            raise UwdepthError(f"{where.parent}: cannot create a staging folder there ({err.strerror})") from None
     raise UwdepthError(f"{where}: could not create a staging folder beside it")
 
 
 def _claim_leftover(folder: Path, where: Path) -> int | None:
     """A lock on ``folder``'s marker where the folder proves it is an abandoned staging folder of
-    ``where``, else None (with a warning, unless a live writer holds it)."""
+    ``where``, else None (with a warning, unless a live writer holds it). A folder that holds only a
+    dead writer's unfinished marker is removed here."""
     token = folder.name[len(STAGING + where.name + MARK):]
-    if folder.is_symlink() or not folder.is_dir():
-        _warn(f"{folder}: named like a staging folder of {where.name}, but not a folder uwdepth made; left alone")
-        return None
     try:
-        fd = os.open(folder / STAGING_MARKER, os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK)
-    except FileNotFoundError:
-        if [p.name for p in folder.iterdir()] == [UNFINISHED_MARKER]:  # a writer killed before its marker was
-            with contextlib.suppress(OSError):                        # written: nothing in it but that
-                (folder / UNFINISHED_MARKER).unlink()
-                folder.rmdir()
-            return None
-        _warn(f"{folder}: named like a staging folder of {where.name}, but has no {STAGING_MARKER}; left alone")
+        names = [p.name for p in folder.iterdir()] if not folder.is_symlink() else []
+    except FileNotFoundError:  # removed meanwhile by another writer's tidying
         return None
     except OSError:
+        names = []
+    unfinished = names == [UNFINISHED_MARKER]  # a writer killed before its marker was written, or writing it
+    if not unfinished and STAGING_MARKER not in names:
         _warn(f"{folder}: named like a staging folder of {where.name}, but has no {STAGING_MARKER}; left alone")
         return None
+    marker_path, fd = folder / (UNFINISHED_MARKER if unfinished else STAGING_MARKER), None
     try:
+        fd = os.open(marker_path, os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK)
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:  # a live writer's
-        os.close(fd)
-        return None
+        marker, named, owner = os.fstat(fd), os.lstat(marker_path), os.lstat(folder).st_uid
+    except (BlockingIOError, FileNotFoundError):  # a live writer's, or removed meanwhile
+        return _close(fd)
     except OSError:
-        os.close(fd)
         _warn(f"{folder}: left by an earlier writer, or in use: this filesystem cannot tell (no file locks "
               "here); remove it yourself once no uwdepth command runs")
-        return None
-    try:
-        marker, named, owner = os.fstat(fd), os.lstat(folder / STAGING_MARKER), os.lstat(folder).st_uid
-    except OSError:  # removed meanwhile by another writer's tidying
-        os.close(fd)
-        return None
+        return _close(fd)
+    ours = S_ISREG(marker.st_mode) and marker.st_uid == owner == os.geteuid()
     if (marker.st_dev, marker.st_ino) != (named.st_dev, named.st_ino):  # replaced between the open and the lock
-        os.close(fd)
-        return None
-    if not S_ISREG(marker.st_mode) or marker.st_uid != os.geteuid() or owner != os.geteuid() \
-            or marker.st_size > 4096 or os.read(fd, 4096).decode("utf-8", "replace") != _marker_text(where, token):
-        os.close(fd)
+        return _close(fd)
+    if unfinished:
+        with contextlib.suppress(OSError):
+            if ours:
+                marker_path.unlink()
+                folder.rmdir()
+        return _close(fd)
+    if not ours or marker.st_size > 4096 or os.read(fd, 4096).decode("utf-8", "replace") != _marker_text(where, token):
         _warn(f"{folder}: its {STAGING_MARKER} is not one uwdepth wrote for {where.name}, or another user's; "
               "left alone")
-        return None
+        return _close(fd)
     return fd
+
+
+def _close(fd: int | None) -> None:
+    if fd is not None:
+        os.close(fd)
 
 
 def _remove_staging(folder: Path) -> None:
@@ -280,12 +286,10 @@ class StagedOutputs:
     ``dir(target)`` gives an empty staging folder, ``file(target)`` a staging file path;
     ``write_json`` and ``write_text`` stage small files. Nothing reaches a target until
     :meth:`publish` swaps every staged output in (:func:`stage_outputs` does at the end of its block).
-    ``vet_old(target, old copy)`` may raise to refuse discarding what a target held: all go back.
     """
 
-    def __init__(self, vet_old: Callable[[Path, Path], None] | None = None) -> None:
+    def __init__(self) -> None:
         self._staged: dict[Path, tuple[Path, int]] = {}  # target -> (staging folder, marker lock)
-        self._vet_old = vet_old
 
     def _claim(self, target: str | Path, is_dir: bool) -> Path:
         where = resolve_target(target)
@@ -328,17 +332,19 @@ class StagedOutputs:
                 swapped.append((current, folder, _swap_in(folder, current)))
             for folder in {t.parent for t in self._staged}:
                 _fsync(folder)
-            for current, folder, old in swapped:
-                if self._vet_old is not None and old is not None:
-                    self._vet_old(current, old)
         except BaseException as err:
+            stuck = []
             for target, folder, old in reversed(swapped):
-                with contextlib.suppress(OSError):  # each output on its own: a failure leaves the others undone
+                try:  # each output on its own: a failure leaves the others undone
                     _swap_back(folder, target, old)
+                except OSError:
+                    stuck.append(target)
+                    _warn(f"{target}: could not be put back as it was; both copies stay in {folder}")
+                    os.close(self._staged.pop(target)[1])
             self.discard()
             if isinstance(err, OSError):  # a full disk, a permission: one line, not a traceback
-                raise UwdepthError(f"{current}: cannot publish it ({err.strerror or err}); nothing was replaced") \
-                    from None
+                done = f"{len(stuck)} output(s) could not be put back" if stuck else "nothing was replaced"
+                raise UwdepthError(f"{current}: cannot publish it ({err.strerror or err}); {done}") from None
             raise
         self.discard()
 
@@ -393,10 +399,9 @@ def scratch_outputs() -> Iterator[ScratchOutputs]:
 
 
 @contextlib.contextmanager
-def stage_outputs(vet_old: Callable[[Path, Path], None] | None = None) -> Iterator[StagedOutputs]:
-    """Stage outputs inside the block; publish all of them if it succeeds, discard all if not
-    (vet_old: see :class:`StagedOutputs`)."""
-    outputs = StagedOutputs(vet_old)
+def stage_outputs() -> Iterator[StagedOutputs]:
+    """Stage outputs inside the block; publish all of them if it succeeds, discard all if not."""
+    outputs = StagedOutputs()
     try:
         yield outputs
     except BaseException:

@@ -85,12 +85,14 @@ def make_deterministic(device: torch.device, precision: str = "fp32") -> None:
     """Ask CUDA for its deterministic kernels (cuDNN's fixed algorithms, cuBLAS's fixed workspace).
     Where none exists (the backward of grid_sample, bilinear upsampling and reflection padding adds
     with atomics), torch keeps the fast one; docs/gpus.md says what that leaves of "the same seed,
-    the same weights". fp32 means fp32: TF32 matrix products are turned off for it."""
+    the same weights". Matrix products (the warp's camera geometry among them) never run in TF32;
+    convolutions may where the precision is not fp32 (the networks run in bf16 or fp16 there anyway)."""
     if device.type != "cuda":
         return
     torch.backends.cudnn.benchmark = False
     torch.backends.cudnn.deterministic = True
-    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = precision != "fp32"
+    torch.backends.cuda.matmul.allow_tf32 = False
+    torch.backends.cudnn.allow_tf32 = precision != "fp32"
     import warnings
 
     torch.use_deterministic_algorithms(True, warn_only=True)

@@ -77,6 +77,7 @@ def step_speed(model: ModelConfig, size: tuple[int, int, int], precision: str, r
     height, width, batch = size
     if precision == "bf16" and not has_native_bf16(device):
         return {"skipped": "this card has no bf16", "size": f"{width}x{height}, batch {batch}"}
+    make_deterministic(device, precision)  # the mode train() runs this precision in
     from uwdepth.models.build import build_networks
 
     torch.manual_seed(0)
@@ -272,14 +273,13 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="reports")
     parser.add_argument("--rounds", type=int, default=20, help="timed steps per measurement")
     args = parser.parse_args(argv)
+    os.environ.setdefault("CUDA_DEVICE_ORDER", "PCI_BUS_ID")  # before CUDA starts, as a stage's claim_compute
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     if not torch.cuda.is_available():
         print(f"no GPU: torch {torch.__version__} sees no CUDA device (CUDA build: {torch.version.cuda or 'none'}); "
               "nothing measured, nothing written")
         return 0
-    os.environ.setdefault("CUDA_DEVICE_ORDER", "PCI_BUS_ID")  # as a stage's claim_compute sets them
-    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     device, card = gpu_device(), card_name()
-    make_deterministic(device)  # as train() runs: the bare steps and train() in the same mode
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"gpu-check on {card}, with {sys.executable} (torch {torch.__version__})", flush=True)

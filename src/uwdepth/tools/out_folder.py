@@ -110,13 +110,7 @@ def user_output(out: str | Path, inputs: tuple[str | Path, ...], command: str) -
     before it is swapped in: it replaces out only if the block succeeds, with a marker listing every
     file written there."""
     where = check_user_output(out, inputs)
-
-    def still_uwdepths(target: Path, old: Path) -> None:  # a file added in the instant before the swap
-        problem = _unlisted_file(old, Path(out))
-        if problem:
-            raise UwdepthError(f"--out {out}: {problem}; it was put back and nothing was replaced")
-
-    with stage_outputs(vet_old=still_uwdepths) as outputs:
+    with stage_outputs() as outputs:
         folder = outputs.dir(where)
         yield folder
         (folder / OUTPUT_MARKER).write_text(to_json({"written_by": f"uwdepth {command}",
