@@ -14,7 +14,6 @@ from uwdepth.atomic import stage_outputs, to_json
 from uwdepth.checksum import sha256_of
 from uwdepth.errors import UwdepthError
 
-
 # Written into every folder a uwdepth command hands the user (predict/evaluate/export --out): the
 # files that command wrote there, each with its size and hash. Such a folder may be replaced only
 # while it holds exactly those files, so a file the user added or changed is never deleted.
