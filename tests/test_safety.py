@@ -16,7 +16,7 @@ import torch
 import yaml
 
 from conftest import REPO, make_project, run_cmd, tiny_overrides
-from uwdepth import atomic, textfiles
+from uwdepth import textfiles
 from uwdepth.config import load_params, stage_row
 from uwdepth.data import layout, sources
 from uwdepth.data.image_size import image_size
