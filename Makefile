@@ -7,7 +7,7 @@ export PYTHONUNBUFFERED := 1
 # Stage commands call `python`: make it the project environment.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup repro test test-all bench gpu-check clean params pilot parity footage-trial
+.PHONY: setup repro test test-all bench gpu-check clean params pilot parity footage-trial choices start
 
 # torch first, pinned: an unpinned torch pulls a multi-GB CUDA build. TORCH_INDEX picks the wheel
 # index: empty uses pip's own configuration (here, the CPU build); elsewhere name PyTorch's CPU or
@@ -44,8 +44,28 @@ test: $(VENV)/.installed-test
 test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -m "slow or not slow"
 
-# The learning-curve pilot that fixes the rows' steps (docs/results.md#how-many-steps-a-learning-curve-pilot-before-any-verdict): the starts, then the
-# baseline alone at a constant rate; writes reports/pilot/, which the report draws.
+# The protocol's choices, each made on the val split by the rule in src/uwdepth/evaluation/choices.py
+# (reports/choices.md): the in-air ones make the start, the fine-tune ones train from it, so the
+# order is `make choices PHASE=in_air`, `make start`, `make choices PHASE=fine_tune`.
+PHASE ?= in_air
+choices: setup
+	$(BIN)/python -m uwdepth.config params.yaml
+	$(BIN)/dvc repro preprocess
+	$(BIN)/python stages/choices.py --phase $(PHASE)
+
+# The fixed start every row and seed fine-tunes from (train.init_from: starts/inair, committed with
+# its provenance): the in-air recipe at START_SEED, the seed docs/preregistration.md names.
+# `make repro` never retrains it.
+START_SEED ?= 7
+start: setup
+	$(BIN)/python -m uwdepth.config params.yaml
+	$(BIN)/dvc repro preprocess
+	$(BIN)/python stages/start.py --seed $(START_SEED)
+
+# The learning-curve pilot that fixes the rows' steps and seeds
+# (docs/results.md#how-many-steps-and-seeds-a-pilot-before-any-verdict): the baseline alone at a
+# constant rate from the fixed start (or, without one, from the starts pretrain trains), then the
+# seeds the power rule asks for; writes reports/pilot/, which the report draws.
 pilot: setup
 	$(BIN)/python -m uwdepth.config params.yaml
 	$(BIN)/dvc repro pretrain

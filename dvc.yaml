@@ -86,10 +86,11 @@ stages:
       - src/uwdepth/method
       - src/uwdepth/models
       - data/cache
+      - starts                      # the fixed start (make start) that train.init_from names, committed
     params:                         # exactly what the starts read: not the rows' train.steps, lr_step, seeds, workers, threads
       - pretrain
       - model
-      - train.frame_ids
+      - train.frame_ids             # the underwater phase's (the in-air phase's: pretrain.frame_ids)
       - train.batch_size
       - train.lr
       - train.lr_gamma
@@ -100,7 +101,6 @@ stages:
       - train.validate
       - hardware.nproc_per_node     # the ranks train each start together (rank-split batches); where the
       - hardware.nnodes             # rendezvous is and gpu_locks change nothing trained, so they are not listed
-      - loss.smoothness
       - loss.automask
       - augment.color_jitter
       - augment.flip
@@ -385,6 +385,7 @@ stages:
       - src/uwdepth/evaluation/figures.py
       - src/uwdepth/evaluation/learning_curve.py
       - src/uwdepth/evaluation/metrics.py
+      - src/uwdepth/evaluation/power.py
       - src/uwdepth/evaluation/priors.py
       - src/uwdepth/evaluation/report.py
       - src/uwdepth/machine.py

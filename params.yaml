@@ -51,50 +51,57 @@ model:
   pretrained: null
   pose_pretrained: null
 train:
-  steps: 1400
+  steps: 1000
   batch_size: 8
   lr: 0.0002
-  lr_step: 1400
+  lr_step: 1000
   lr_gamma: 0.1
   frame_ids:
   - 0
   - -1
   - 1
   seeds:
-  - 0
-  - 1
-  - 2
+  - 1000
+  - 1001
+  - 1002
   checkpoint_every: 100
   log_every: 20
   device: cpu
   precision: auto
   threads: null
   workers: auto
-  init_from: null
+  init_from: starts/inair
   validate: true
   keep: last
 pretrain:
   enabled: true
   seeds:
-  - 0
-  - 1
-  - 2
+  - 1000
+  - 1001
+  - 1002
   checkpoint_every: 100
   steps: 800
   lr_step: 600
+  frame_ids:
+  - 0
+  - -2
+  - 2
+  smoothness: 0.001
   underwater_steps: 0
   underwater_lr_step: 1
 pilot:
   row: baseline
   seeds:
-  - 0
-  - 1
-  steps: 3200
+  - 200
+  - 201
+  - 202
+  steps: 2400
   val_every: 100
   max_steps: 1400
+  train_minutes: 45
 loss:
   alpha: 0.1
-  smoothness: 0.001
+  smoothness: 0.0001
   automask: false
   lvw:
     enabled: false
@@ -118,7 +125,7 @@ augment:
     order: 2
     p: 1.0
     apply_to: input
-    variants: 0
+    variants: 4
 uwnet:
   enabled: false
   steps: 600

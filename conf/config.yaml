@@ -80,10 +80,10 @@ train:
     - 0
     - -1
     - 1
-  seeds:                     # every row once per seed; the tables show mean +- std
-    - 0
-    - 1
-    - 2
+  seeds:                     # every row once per seed; the tables show mean +- std (the registered seeds:
+    - 1000                   # docs/preregistration.md; their count from the pilot's power rule)
+    - 1001
+    - 1002
   checkpoint_every: ???
   log_every: ???
   device: ???                # auto | cpu | cuda (the hardware profile's)
@@ -97,28 +97,33 @@ train:
 
 pretrain:                    # the rows' starts, Monodepth2's recipe (alpha 0.15, no additions)
   enabled: true
-  seeds:                     # one start per seed: seed s of every row starts from start s
-    - 0
-    - 1
-    - 2
+  seeds:                     # the seeds that get a start: train.init_from's copied, or (init_from null) one
+    - 1000                   # trained per seed, seed s of every row starting from start s
+    - 1001
+    - 1002
   checkpoint_every: 100
   steps: ???                 # in air on the twin scenes: the embedded analogue of KITTI weights
   lr_step: ???
+  frame_ids: ???             # the in-air phase's frame offsets (underwater, and the rows: train.frame_ids)
+  smoothness: 0.001          # the starts' disparity smoothness, Monodepth2's (the rows': loss.smoothness)
   underwater_steps: ???      # then underwater on the training frames (0: none)
   underwater_lr_step: ???
 
-pilot:                       # `make pilot`: the learning curve that fixes train.steps before any verdict is read
+pilot:                       # `make pilot`: the learning curve that fixes train.steps and train.seeds before any verdict is read
   row: baseline
-  seeds:                     # its starts: each must be in pretrain.seeds
-    - 0
-    - 1
-  steps: 3200                # at train.lr, constant
+  seeds:                     # from the fixed start (train.init_from), or each from its own start in pretrain.seeds
+    - 200
+    - 201
+    - 202
+  steps: 2400                # at train.lr, constant
   val_every: 100
-  max_steps: 1400            # the budget: the most steps per row that fit 90 minutes on the slower machine (docs/results.md#how-many-steps-a-learning-curve-pilot-before-any-verdict)
+  max_steps: 1400            # the most steps per row (docs/results.md#how-many-steps-and-seeds-a-pilot-before-any-verdict)
+  train_minutes: 45          # what training every row may take on the pilot's machine: caps the seeds, so that make repro
+                             # stays within 90 minutes on the slower machine (docs/preregistration.md)
 
 loss:
   alpha: 0.1                 # L1 weight; 1 - alpha goes to SSIM
-  smoothness: 0.001
+  smoothness: 0.0001         # the rows' disparity smoothness, chosen on val (reports/choices.md)
   automask: false            # Monodepth2 masks pixels the identity warp explains; underwater that
                              # starves training (docs/results.md#why-automasking-is-off). true: Monodepth2
   lvw:

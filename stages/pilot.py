@@ -1,8 +1,10 @@
-"""The learning-curve pilot (`make pilot`, outside `dvc repro`): pilot.row alone from starts
-pilot.seeds, pilot.steps at a constant learning rate, validated every pilot.val_every steps. It
-writes the val curves and the steps its rule chooses (uwdepth.evaluation.learning_curve) to
-reports/pilot/; the rows' train.steps are set from it by hand, before any verdict is read, and the
-report draws the curve (learning_curve.png). Needs `dvc repro pretrain` first."""
+"""The learning-curve pilot (`make pilot`, outside `dvc repro`): pilot.row alone at pilot.seeds,
+pilot.steps at a constant learning rate, validated every pilot.val_every steps, from the fixed
+start (train.init_from) or, without one, from each seed's own start (`dvc repro pretrain` first).
+It writes the val curves, the steps its rule chooses (uwdepth.evaluation.learning_curve) and the
+seeds the power rule asks for (uwdepth.evaluation.power) to reports/pilot/; the rows' train.steps
+and train.seeds are set from it by hand, before any verdict is read, and the report draws the
+curve (learning_curve.png)."""
 
 import argparse
 import dataclasses
@@ -12,13 +14,15 @@ from pathlib import Path
 
 from uwdepth.atomic import atomic_write_text, to_json
 from uwdepth.config import load_params, resolution_scale
+from uwdepth.data import layout
 from uwdepth.data.cache import Cache
 from uwdepth.device import claim_compute
 from uwdepth.errors import ConfigError, run_cli
-from uwdepth.evaluation.learning_curve import choose_steps, pilot_setting, read_val_curves
+from uwdepth.evaluation.evaluate import map_abs_rel, mean_training_depth
+from uwdepth.evaluation.learning_curve import choose_steps, pilot_setting, read_val_curves, seed_count
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.machine import describe_machine
-from uwdepth.method.runs import plan_stage, pretrained_init, train_ablation
+from uwdepth.method.runs import plan_stage, row_starts, train_ablation
 from uwdepth.method.train import RunConfig
 
 START, REPORTS = Path("data/models/pretrain"), Path("reports/pilot")
@@ -36,10 +40,11 @@ def main(argv=None):
     if args.choose_only:
         return write_choice(params)
     loss, augment = params.ablation(cfg.row)
-    missing = [s for s in cfg.seeds if pretrained_init(START, s) is None]
+    starts = row_starts(params.train.init_from, START, cfg.seeds)
+    missing = [s for s, start in starts.items() if start is None]
     if missing:
         raise ConfigError(f"pilot.seeds {missing}: no start in {START} (run `dvc repro pretrain` with them in "
-                          "pretrain.seeds)")
+                          "pretrain.seeds, or name the fixed start in train.init_from)")
     cache = Cache("data/cache")
     if not cache.has("val"):
         raise ConfigError("data.val_frames: the pilot reads the val split's AbsRel, and this data has none")
@@ -52,7 +57,7 @@ def main(argv=None):
             for seed in cfg.seeds]
     workers, threads, gpus = plan_stage(len(runs), train.device, params.hardware)
     summary = train_ablation("pilot", runs, cache, Path("data/pilot"), Path("data/checkpoints/pilot"),
-                             REPORTS / "curves", REPORTS / "train.json", {s: pretrained_init(START, s) for s in cfg.seeds},
+                             REPORTS / "curves", REPORTS / "train.json", starts,
                              extra={"row": cfg.row, "constant_lr": train.lr, "compute": compute.describe()},
                              workers=workers,
                              threads=threads, val_metrics=depth_metrics, gpus=gpus)
@@ -66,13 +71,25 @@ def write_choice(params) -> int:
     (so that a report of other data or networks does not read it as theirs)."""
     cfg = params.pilot
     choice = choose_steps(read_val_curves(REPORTS / "curves", cfg.seeds), cfg.max_steps)
-    threads = json.loads((REPORTS / "train.json").read_text())["threads_per_worker"]  # each seed's, not this process's
-    atomic_write_text(REPORTS / "choice.json", to_json({**dataclasses.asdict(choice), "reason": choice.reason,
+    trained = json.loads((REPORTS / "train.json").read_text())
+    threads = trained["threads_per_worker"]  # each seed's, not this process's
+    seconds_per_step = max(r["seconds"] for r in trained["runs"].values()) / cfg.steps  # the seeds side by side
+    _, scenes = layout.load_dataset("data/raw")
+    val = Cache("data/cache").split("val")
+    average = mean_training_depth(scenes, layout.read_split("data/splits", "train"), val.depth.shape[1:])
+    seeds = seed_count(read_val_curves(REPORTS / "curves", cfg.seeds), choice, map_abs_rel(average, val.depth),
+                       rows=len(params.ablations), seconds_per_seed_step=seconds_per_step / len(cfg.seeds),
+                       train_minutes=cfg.train_minutes)
+    reason = f"{choice.reason}; {seeds['reason']}"
+    atomic_write_text(REPORTS / "choice.json", to_json({**dataclasses.asdict(choice), "reason": reason,
+                                                        "steps": seeds["steps"], "step_rule_steps": choice.steps,
+                                                        "power": seeds,
                                                         "row": cfg.row, "seeds": cfg.seeds, "pilot_steps": cfg.steps,
                                                         "val_every": cfg.val_every,
                                                         "setting": pilot_setting(params),
                                                         "machine": {**describe_machine(), "threads": threads}}))
     print(f"pilot: {choice.reason}")
+    print(f"pilot: {seeds['seeds']} seeds, {seeds['steps']} steps ({seeds['reason']})")
     return 0
 
 

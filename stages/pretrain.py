@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from uwdepth.atomic import to_json
-from uwdepth.config import HomomorphicConfig, LossConfig, load_params, resolution_scale
+from uwdepth.config import LossConfig, load_params, resolution_scale, start_augment
 from uwdepth.data.cache import Cache
 from uwdepth.device import claim_compute
 from uwdepth.errors import ConfigError, run_cli
@@ -55,8 +55,8 @@ def main(argv=None):
     cache = Cache("data/cache", verify=launched_rank() == 0)  # one rank hashes the cache, not every one
     # Monodepth2's own recipe in both phases: alpha 0.15, no underwater additions (their settings at
     # defaults, so that changing them does not invalidate the starts).
-    loss = LossConfig(alpha=0.15, smoothness=params.loss.smoothness, automask=params.loss.automask)
-    augment = dataclasses.replace(params.augment, homomorphic=HomomorphicConfig())
+    loss = LossConfig(alpha=0.15, smoothness=params.pretrain.smoothness, automask=params.loss.automask)
+    augment = start_augment(params.augment)
     scale = resolution_scale(params.preprocess.reference_width, cache.width)
 
     seeds = cfg.seeds
@@ -70,7 +70,8 @@ def main(argv=None):
             run = RunConfig.from_config(train, params.model, loss, augment, seed, steps=steps,
                                         use_twin=use_twin, scale=scale, lr_step=lr_step)
             # the start is where its recipe ends, not a row's choice, and checkpoints on its own interval
-            run = dataclasses.replace(run, keep="last", checkpoint_every=cfg.checkpoint_every)
+            run = dataclasses.replace(run, keep="last", checkpoint_every=cfg.checkpoint_every,
+                                      frame_ids=tuple(cfg.frame_ids if use_twin else train.frame_ids))
             work = WORK / f"s{seed}" / name
             jobs.append((run, cache.root, start_folder(weights, seed), work, start_folder(curves, seed) / name,
                          starts[seed], k == 0, start_folder(WATCH, seed) / name, depth_metrics))

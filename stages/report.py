@@ -71,8 +71,9 @@ def main(argv=None):
         prior_frames = _per_frame("priors")
         average = prior_frames[prior_frames["run"] == "average_scene"]
         precondition = verdicts.evaluate_precondition({"average_scene": average, **tables}) if len(average) else []
-        claims = verdicts.with_precondition(verdicts.evaluate_claims(tables), precondition)
-        checks = verdicts.with_precondition(verdicts.evaluate_claims(tables, LVW_CONTROL), precondition)[len(precondition):]
+        claims = verdicts.with_holm(verdicts.with_precondition(verdicts.evaluate_claims(tables), precondition))
+        checks = verdicts.with_holm(verdicts.with_precondition(verdicts.evaluate_claims(tables, LVW_CONTROL),
+                                                                  precondition)[len(precondition):])
         rows = {name: params.ablation(name) for name in params.ablations}
         frame = report.ablation_frame({**evals, **extra}, rows, priors.get("rows"))
         out.write_json(REPORTS / "claims.json", claims)
@@ -91,7 +92,7 @@ def main(argv=None):
                        + shares)
         trained = {name: _json(REPORTS / "train" / f"{name}.json") for name in ("pretrain", *params.ablations)
                    if (REPORTS / "train" / f"{name}.json").exists()}
-        run = {**describe_run(), "compute": report.compute_used(trained)}
+        run = {**describe_run(), "compute": report.compute_used(trained), "start": trained.get("pretrain", {}).get("from")}
         out.write_json(REPORTS / "run.json", run)
         out.write_text(REPORTS / "results.md", report.results_markdown(run, claims, checks, frame,
                                                                        len(params.train.seeds), steps_text,

@@ -56,7 +56,9 @@ def tiny_cache(tmp_path_factory):
 TINY_PARAMS = {
     "data": {"val_frames": 1, "synthetic": {"scenes": 2, "frames": 10, "width": 96, "height": 60}},
     "preprocess": {"width": 64, "height": 32},
-    "train": {"steps": 2, "batch_size": 2, "log_every": 1, "checkpoint_every": 1, "lr_step": 1, "seeds": [0]},
+    # init_from null: a tiny run trains its own start (the fixed start is the default size's)
+    "train": {"steps": 2, "batch_size": 2, "log_every": 1, "checkpoint_every": 1, "lr_step": 1, "seeds": [0],
+              "init_from": None},
     "pretrain": {"steps": 2, "lr_step": 1, "underwater_steps": 2, "underwater_lr_step": 1, "seeds": [0],
                  "checkpoint_every": 1},
     "augment": {"homomorphic": {"variants": 1}},
@@ -98,7 +100,8 @@ def make_project(root: Path, overrides: dict | None = None, profiles: bool = Fal
     work = root / "project"
     work.mkdir(parents=True)
     items = ["dvc.yaml", "stages", "src", ".dvcignore", ".gitignore", "data/.gitignore",
-             "reports/pilot"]  # the report's dep: the committed pilot (of another setting than the tiny one)
+             "reports/pilot",  # the report's dep: the committed pilot (of another setting than the tiny one)
+             "starts"]  # pretrain's dep: the committed fixed start
     items += ["conf"] if profiles else []
     for item in items:
         source, target = REPO / item, work / item
@@ -129,5 +132,6 @@ def tiny_overrides(tree: dict = TINY_PARAMS, prefix: str = "") -> list[str]:
         if isinstance(value, dict):
             args += tiny_overrides(value, f"{prefix}{key}.")
         else:
-            args += ["-S", f"{prefix}{key}={str(value).lower() if isinstance(value, bool) else value}"]
+            text = "null" if value is None else str(value).lower() if isinstance(value, bool) else value
+            args += ["-S", f"{prefix}{key}={text}"]
     return args

@@ -1,5 +1,6 @@
 import dataclasses
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -194,6 +195,11 @@ def test_the_exp_run_guard_reads_dvc_s_command_line():
     assert "\n" not in line and "k5 and 2 more" in line and "git checkout params.yaml" in line
 
 
+def _hand_edited(text: str) -> str:
+    """params.yaml with one hand edit: the first steps: N becomes N + 1."""
+    return re.sub(r"\n  steps: (\d+)\n", lambda m: f"\n  steps: {int(m.group(1)) + 1}\n", text, count=1)
+
+
 def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
     import shutil
 
@@ -201,7 +207,7 @@ def test_make_params_refuses_to_drop_hand_edits_unless_forced(tmp_path):
 
     shutil.copytree(REPO / "conf", tmp_path / "conf")
     shutil.copy(REPO / "params.yaml", tmp_path / "params.yaml")
-    edited = (tmp_path / "params.yaml").read_text().replace("\n  steps: 1400\n", "\n  steps: 1401\n", 1)
+    edited = _hand_edited((tmp_path / "params.yaml").read_text())
     (tmp_path / "params.yaml").write_text(edited)
     assert "make params would drop" in compose_params(tmp_path)
     assert (tmp_path / "params.yaml").read_text() == edited
@@ -294,7 +300,7 @@ def test_the_hand_edit_check_runs_without_a_git_binary(tmp_path, monkeypatch):
     from uwdepth.tools.exp_run import hand_edited_keys
 
     shutil.copytree(REPO / "conf", tmp_path / "conf")
-    edited = (REPO / "params.yaml").read_text().replace("\n  steps: 1400\n", "\n  steps: 1401\n", 1)
+    edited = _hand_edited((REPO / "params.yaml").read_text())
     (tmp_path / "params.yaml").write_text(edited)
     monkeypatch.setenv("PATH", str(tmp_path / "no-binaries-here"))
     assert hand_edited_keys(tmp_path) == ["train.steps"]

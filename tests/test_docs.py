@@ -45,6 +45,8 @@ DECIMAL = re.compile(r"(?<![\w.])\d+(?:\.\d+)+(?:[eE][-+]?\d+)?(?![\w.]*\d)(?!GH
 # Generated blocks: <!-- name: generated ... --> up to <!-- /name -->.
 GENERATED = re.compile(r"<!-- ([\w-]+): generated.*?<!-- /\1 -->", re.S)
 HISTORY = "docs/history.md"  # the one dated table of hand-written figures, each with its commit and machine
+# and the registration, whose figures were fixed, dated and committed before the run they govern
+DATED = {HISTORY, "docs/preregistration.md"}
 
 
 def _code_text() -> str:
@@ -74,7 +76,7 @@ def unheld_in_pages(check) -> dict[str, list[str]]:
     """check(page text, code text) over README and every docs page but the history: what it finds."""
     code = _code_text()
     pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-    found = {str(p.relative_to(REPO)): check(p.read_text(), code) for p in pages if str(p.relative_to(REPO)) != HISTORY}
+    found = {str(p.relative_to(REPO)): check(p.read_text(), code) for p in pages if str(p.relative_to(REPO)) not in DATED}
     return {page: figures for page, figures in found.items() if figures}
 
 

@@ -102,3 +102,29 @@ def test_a_long_flat_stretch_of_a_curve_that_falls_again_later_is_not_a_plateau(
     assert flat_only.plateau is not None and flat_only.plateau <= 1600
     whole = choose_steps(curves(seeds), budget=10_000)  # the fall after it is still to gain
     assert whole.plateau is None or whole.plateau > 1600
+
+
+def _plan(budget_minutes: float, spread_offsets=(0.0, 0.004, 0.002)):
+    from uwdepth.evaluation.learning_curve import seed_count
+
+    table = curves(decaying(24, tau=300, offsets=spread_offsets))
+    choice = choose_steps(table, budget=1400)
+    return choice, seed_count(table, choice, layout_abs_rel=0.2, rows=7, seconds_per_seed_step=0.1,
+                              train_minutes=budget_minutes)
+
+
+def test_the_seed_count_is_the_fewest_with_the_power_and_fits_the_budget():
+    choice, plan = _plan(600)
+    assert plan["steps"] == choice.steps and plan["seeds"] >= 3
+    assert plan["seeds"] <= plan["most_in_budget"] == int(600 * 60 / (7 * choice.steps * 0.1))
+    assert plan["claim_0"]["reached"] and plan["val_difference"] < 0  # the curve ends below the map's 0.2
+
+
+def test_a_budget_below_three_seeds_buys_them_with_fewer_steps():
+    choice, plan = _plan(2 * 7 * choice_steps() * 0.1 / 60)
+    assert plan["steps"] < choice.steps and plan["most_in_budget"] >= 3 and plan["seeds"] == 3
+    assert plan["steps"] % 100 == 0 and "so that 3 seeds fit" in plan["reason"]
+
+
+def choice_steps() -> int:
+    return choose_steps(curves(decaying(24, tau=300, offsets=(0.0, 0.004, 0.002))), budget=1400).steps

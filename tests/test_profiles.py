@@ -69,7 +69,7 @@ def test_the_readme_profiles(tmp_path):
     assert (paper_flsea.model.encoder, paper_flsea.model.decoder, paper_flsea.model.width) == ("hrnet18", "diffnet", 1.0)
     assert (paper_flsea.preprocess.width, paper_flsea.preprocess.height, paper_flsea.train.lr) == (640, 480, 5e-5)
     assert paper_flsea.eval.test_frames == 150 and paper_flsea.eval.bg_scenes == ["tiny_canyon"]
-    assert len(paper_flsea.ablations) == 10  # all of Table I and the control: no benchmark budget there
+    assert len(paper_flsea.ablations) == 11  # all of Table I and the two explanatory rows: no benchmark budget there
     footage = parse_params(compose(tmp_path, ["data=folder", "data.folder.path=/dives/dive.mp4",
                                               "data.folder.intrinsics=/dives/camera.yaml"]))
     assert footage.data.folder.every == "auto" and footage.model.width == 0.25
@@ -78,7 +78,8 @@ def test_the_readme_profiles(tmp_path):
     assert list(footage.ablations) == ["full"] and footage.ablations["full"] == paper_rows.ablations["full"]
     assert footage.train.seeds == [0] and footage.data.embedded_twin and footage.pretrain.enabled
     every_row = parse_params(compose(tmp_path, ["data=folder", "rows=paper"]))
-    assert list(every_row.ablations) == list(paper_rows.ablations) + ["lvw_aug", "corr_aug", "lvw_control"]
+    assert list(every_row.ablations) == list(paper_rows.ablations) + ["lvw_aug", "corr_aug", "lvw_control", "aug_authors"]
+    assert every_row.ablation("aug_authors")[1].homomorphic.apply_to == "input_and_target"
     assert every_row.ablation("lvw_control")[0].lvw.mean_one
     gpu = parse_params(compose(tmp_path, ["data=flsea", "data.flsea.root=/data/FLSea-VI", "model=paper",
                                           "hardware=gpu"]))
@@ -88,7 +89,7 @@ def test_the_readme_profiles(tmp_path):
 def test_the_quick_profile_is_a_smoke_run_of_the_same_pipeline(tmp_path):
     standard, quick = parse_params(compose(tmp_path, [])), parse_params(compose(tmp_path, ["profile=quick"]))
     assert quick.ablations == standard.ablations and quick.train.steps < standard.train.steps
-    assert quick.train.seeds == quick.pretrain.seeds == [0, 1]  # an interval needs two seeds, each its own start
+    assert quick.train.seeds == quick.pretrain.seeds == [0, 1]  # an interval needs two seeds (from the fixed start)
     assert quick.pretrain.steps < standard.pretrain.steps
 
 
@@ -99,13 +100,19 @@ def test_the_default_steps_are_the_committed_pilots_choice():
     from uwdepth.config import load_params
     from uwdepth.evaluation.learning_curve import holds_for, steps_note
 
-    from uwdepth.evaluation.learning_curve import choose_steps, read_val_curves
+    from uwdepth.evaluation.learning_curve import choose_steps, read_val_curves, seed_count
 
     params = load_params(REPO / "params.yaml")
     choice = json.loads((REPO / "reports" / "pilot" / "choice.json").read_text())
     assert holds_for(choice, params) and params.train.steps == choice["steps"]
-    # the committed choice is the rule applied to the committed curves, not a number typed in
-    again = choose_steps(read_val_curves(REPO / "reports" / "pilot" / "curves", choice["seeds"]), params.pilot.max_steps)
-    assert (again.plateau, again.steps) == (choice["plateau"], choice["steps"])
+    # the committed choice is the rules applied to the committed curves, not a number typed in
+    curves = read_val_curves(REPO / "reports" / "pilot" / "curves", choice["seeds"])
+    again = choose_steps(curves, params.pilot.max_steps)
+    assert (again.plateau, again.steps) == (choice["plateau"], choice["step_rule_steps"])
+    power = choice["power"]
+    plan = seed_count(curves, again, power["val_layout_abs_rel"], rows=len(params.ablations),
+                      seconds_per_seed_step=power["seconds_per_seed_step"], train_minutes=params.pilot.train_minutes)
+    assert (plan["steps"], plan["seeds"]) == (choice["steps"], power["seeds"]) == (params.train.steps,
+                                                                                    len(params.train.seeds))
     assert steps_note(choice, params)[1]
     assert params.train.lr_step >= params.train.steps  # the pilot's constant rate: no drop within the run

@@ -12,8 +12,8 @@ from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.method.train import train
 
 # What chooses something: the starts (pretrain), the rows' weights (train, keep: best), the pilot
-# that fixes train.steps, and the rule it applies (learning_curve.choose_steps).
-CHOOSERS = ["stages/pretrain.py", "stages/train.py", "stages/pilot.py"]
+# that fixes train.steps and seeds, the fixed start (make start) and the protocol choices (make choices).
+CHOOSERS = ["stages/pretrain.py", "stages/train.py", "stages/pilot.py", "stages/choices.py", "stages/start.py"]
 # A read of the test split: the cache's, the split files', or its ids; assigning to it (the splitter,
 # layout.split_scenes) is not a read.
 TEST_READ = re.compile(r"""(?:split|has|read_split)\([^)]*["']test["']|["']test["']\s*\](?!\s*\+?=)""")

@@ -1,6 +1,6 @@
 # @package _global_
 # Real FLSea-VI canyons, split as the paper does; set data.flsea.root (or url + sha256). Every row of
-# Table I and the LVW control: the embedded benchmark's time budget does not bind here.
+# Table I and the two explanatory rows: the embedded benchmark's time budget does not bind here.
 defaults:
   - override /rows: paper
 data:

@@ -18,8 +18,10 @@ train:
   lr_step: 16460
   checkpoint_every: 500
   log_every: 50
+  init_from: null            # the benchmark's fixed start is the small networks': name a published folder here
 pretrain:                    # the paper starts every row from published weights (train.init_from)
   steps: 2000
   lr_step: 1500
+  frame_ids: [0, -1, 1]
   underwater_steps: 0
   underwater_lr_step: 1

@@ -1,6 +1,6 @@
 # @package _global_
 # The rows that the paper's claims (a)-(f) compare, seven of Table I's nine: the default run. Fewer
-# rows rather than fewer steps keeps the run in its budget (docs/results.md#the-protocol-the-papers-per-row). -S rows=paper adds the
+# rows rather than fewer steps keeps the run in its budget (docs/results.md#the-protocol-the-papers-one-fixed-start). -S rows=paper adds the
 # other two rows of Table I and the LVW control without retraining these. Each row overrides any
 # keys of loss and augment.
 ablations:

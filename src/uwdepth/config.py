@@ -136,13 +136,13 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = _bounded(1400, 1, 10_000_000)
+    steps: int = _bounded(1000, 1, 10_000_000)
     batch_size: int = _bounded(8, 1, 4096)
     lr: float = _bounded(2e-4, 1e-8, 1.0)
-    lr_step: int = _bounded(1400, 1, 10_000_000)
+    lr_step: int = _bounded(1000, 1, 10_000_000)
     lr_gamma: float = _bounded(0.1, 0.0, 1.0)
     frame_ids: list[int] = _listed(0, -1, 1)
-    seeds: list[int] = _listed(0, 1, 2, min=0, max=2**32 - 1)  # what torch.manual_seed and numpy take
+    seeds: list[int] = _listed(1000, 1001, 1002, min=0, max=2**32 - 1)  # what torch.manual_seed and numpy take
     checkpoint_every: int = _bounded(100, 1, 10_000_000)
     log_every: int = _bounded(20, 1, 10_000_000)
     device: Literal["auto", "cpu", "cuda"] = "cpu"  # auto: CUDA where torch sees a GPU
@@ -151,7 +151,7 @@ class TrainConfig:
     precision: Literal["auto", "bf16", "fp16", "fp32"] = "auto"
     threads: int | None = _bounded(None, 1, 1024)
     workers: int | Literal["auto"] = _bounded("auto", 1, 64)  # a stage's runs (seeds) trained side by side
-    init_from: str | None = None
+    init_from: str | None = "starts/inair"  # the fixed start (make start, committed); None: a start per seed
     validate: bool = True  # the val split's loss (and Eigen's errors where it has ground truth) every checkpoint
     keep: Literal["last", "best"] = "last"  # which weights a row publishes: the last, or the best on val
 
@@ -160,15 +160,19 @@ class TrainConfig:
 class PretrainConfig:
     """The starts the rows train from: Monodepth2's recipe in air on the twin scenes (the embedded
     analogue of KITTI weights; steps), then underwater on the training frames (underwater_steps;
-    0 skips it). Each phase steps its learning rate down by train.lr_gamma at its lr_step. One start
-    per seed, trained with that seed: seed s of every row starts from start s, so an interval over
-    seeds covers a rerun of the whole pipeline, start included."""
+    0 skips it). Each phase steps its learning rate down by train.lr_gamma at its lr_step. With
+    train.init_from (the benchmark's default, the committed fixed start), that start is copied for
+    every seed instead; without, one start per seed, trained with that seed: seed s of every row
+    starts from start s, so an interval over seeds covers a rerun of the whole pipeline, start
+    included."""
 
     enabled: bool = True
-    seeds: list[int] = _listed(0, 1, 2, min=0, max=2**32 - 1)
+    seeds: list[int] = _listed(1000, 1001, 1002, min=0, max=2**32 - 1)
     checkpoint_every: int = _bounded(100, 1, 10_000_000)
     steps: int = _bounded(800, 1, 10_000_000)
     lr_step: int = _bounded(600, 1, 10_000_000)
+    frame_ids: list[int] = _listed(0, -2, 2)  # the in-air phase's frame offsets (val's choice); underwater: train's
+    smoothness: float = _bounded(1e-3, 0.0, 1e3)  # the starts' disparity smoothness: Monodepth2's
     underwater_steps: int = _bounded(0, 0, 10_000_000)
     underwater_lr_step: int = _bounded(1, 1, 10_000_000)
 
@@ -180,10 +184,11 @@ class PilotConfig:
     steps; max_steps is the most steps per row that fit the time budget."""
 
     row: str = "baseline"
-    seeds: list[int] = _listed(0, 1, min=0, max=2**32 - 1)
-    steps: int = _bounded(3200, 1, 10_000_000)
+    seeds: list[int] = _listed(200, 201, 202, min=0, max=2**32 - 1)
+    steps: int = _bounded(2400, 1, 10_000_000)
     val_every: int = _bounded(100, 1, 10_000_000)
     max_steps: int = _bounded(1400, 1, 10_000_000)
+    train_minutes: float = _bounded(45.0, 0.1, 1e6)  # what training every row may take on the pilot's machine
 
 
 @dataclass(frozen=True)
@@ -205,7 +210,7 @@ class CorrConfig:
 @dataclass(frozen=True)
 class LossConfig:
     alpha: float = _bounded(0.1, 0.0, 1.0)
-    smoothness: float = _bounded(1e-3, 0.0, 1e3)
+    smoothness: float = _bounded(1e-4, 0.0, 1e3)  # the rows'; chosen on val (reports/choices.md)
     automask: bool = False
     lvw: LvwConfig = field(default_factory=LvwConfig)
     corr: CorrConfig = field(default_factory=CorrConfig)
@@ -227,7 +232,7 @@ class HomomorphicConfig:
     apply_to: Literal["input", "input_and_target"] = "input"
     # filtered copies of every training frame that preprocess caches: only apply_to input_and_target
     # (the authors' variant) reads them; the paper's filters each batch as it is built
-    variants: int = _bounded(0, 0, 64)
+    variants: int = _bounded(4, 0, 64)
 
 
 @dataclass(frozen=True)
@@ -235,6 +240,12 @@ class AugmentConfig:
     color_jitter: bool = True
     flip: bool = True
     homomorphic: HomomorphicConfig = field(default_factory=HomomorphicConfig)
+
+
+def start_augment(augment: AugmentConfig) -> AugmentConfig:
+    """The starts' augmentation: the rows' flips and colour jitter, no homomorphic filter and no
+    filtered copies (Monodepth2's recipe; a start never reads them)."""
+    return dataclasses.replace(augment, homomorphic=HomomorphicConfig(variants=0))
 
 
 @dataclass(frozen=True)
@@ -512,10 +523,10 @@ def _check_consistency(params: Params) -> None:
         if hom.enabled and hom.apply_to == "input_and_target" and not params.augment.homomorphic.variants:
             raise ConfigError(f"params.yaml: ablations.{name} filters loss targets too (apply_to: input_and_target), "
                               "which reads filtered copies from the cache: set augment.homomorphic.variants >= 1")
-    ids = params.train.frame_ids
-    if len(ids) < 2 or ids[0] != 0 or 0 in ids[1:] or len(set(ids)) != len(ids):
-        raise ConfigError("params.yaml: train.frame_ids must start with 0 and list distinct non-zero source offsets, "
-                          f"got {ids}")
+    for key, ids in (("train.frame_ids", params.train.frame_ids), ("pretrain.frame_ids", params.pretrain.frame_ids)):
+        if len(ids) < 2 or ids[0] != 0 or 0 in ids[1:] or len(set(ids)) != len(ids):
+            raise ConfigError(f"params.yaml: {key} must start with 0 and list distinct non-zero source offsets, "
+                              f"got {ids}")
     if not params.train.seeds:
         raise ConfigError("params.yaml: train.seeds must list at least one seed")
     if len(set(params.train.seeds)) != len(params.train.seeds):

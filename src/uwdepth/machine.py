@@ -60,5 +60,18 @@ def recorded_hash(output: str, lock: Path = Path("dvc.lock")) -> str | None:
 
 
 def describe_run() -> dict:
-    """Which run a report is: the commit, the machine (describe_machine) and the data/raw it read."""
-    return {"commit": git_commit(), **describe_machine(), "data_raw_md5": recorded_hash("data/raw")}
+    """Which run a report is: the commit, the machine (describe_machine), the data/raw it read and the
+    commit that last changed docs/preregistration.md (None without git or without the file)."""
+    return {"commit": git_commit(), **describe_machine(), "data_raw_md5": recorded_hash("data/raw"),
+            "preregistration": last_commit_of(Path("docs/preregistration.md"))}
+
+
+def last_commit_of(path: Path) -> str | None:
+    """The short commit that last changed path, or None where git does not know it."""
+    import subprocess
+
+    try:
+        done = subprocess.run(["git", "log", "-1", "--format=%h", "--", str(path)], capture_output=True, text=True)
+    except OSError:
+        return None
+    return done.stdout.strip() or None

@@ -2,9 +2,10 @@
 paper's own effect beside it.
 
 Every claim compares two rows of Table I on one metric. The unit of replication is the training
-run: seed s of both rows trains from in-air start s (itself trained with seed s) with the same batch
-order and augmentation draws, so the pair (row A seed s, row B seed s) is one paired observation
-whose spread over seeds includes the start's own, and the consecutive test frames of a scene are not
+run: seed s of both rows trains from the same start (the fixed start, or with train.init_from:
+null in-air start s, itself trained with seed s) with the same batch order and augmentation draws,
+so the pair (row A seed s, row B seed s) is one paired observation (whose spread includes the
+start's own where each seed has its own), and the consecutive test frames of a scene are not
 independent of each other. Each seed's difference is the mean over test frames
 of (second row - first row); the 95 % interval is a t interval over those per-seed differences
 with seeds - 1 degrees of freedom.
@@ -28,6 +29,12 @@ judged* where there is no interval (one seed) or nothing to judge (no baseline, 
 network that does not beat the layout has not learned depth, and every other verdict of a run where
 claim (0) did not hold carries a caveat saying which of the two it was.
 
+The primary claims are those in AbsRel, (a), (b), (c), (d) and (f) (docs/preregistration.md):
+each has the two-sided p of its t test over seeds and Holm's adjusted p over the five, and a
+verdict after Holm, which is the verdict above where Holm rejects at 5 % and *inconclusive after
+Holm* where the interval excludes 0 but Holm does not reject. The other claims are secondary and
+uncorrected; claim (0) is the gate before all of them.
+
 Claims about the background are judged on bg_ratio (mean background disparity over the median
 disparity of pixels with ground truth), not on BGerror: BGerror is a mean disparity and moves
 with a monocular network's arbitrary global scale.
@@ -40,6 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+
+from uwdepth.evaluation.power import holm, t_two_sided_p
 
 VERDICTS = ("reproduced", "reproduced, smaller than the paper's", "contradicted", "smaller than the paper's",
             "inconclusive")
@@ -230,3 +239,38 @@ def with_precondition(claims: list[dict], precondition: list[dict]) -> list[dict
               else NOT_JUDGED if not precondition or "not judged" in verdicts else None)
     noted = [c if caveat is None else {**c, "caveat": caveat} for c in claims]
     return [*precondition, *noted]
+
+
+PRIMARY_METRIC = "abs_rel"  # the registered primaries: every claim in AbsRel
+AFTER_HOLM = "inconclusive after Holm"
+
+
+def p_value(per_seed: list[float] | None) -> float:
+    """Two-sided p of the t test over seeds that the difference is 0; NaN below two seeds."""
+    if not per_seed or len(per_seed) < 2:
+        return math.nan
+    sd = float(np.std(per_seed, ddof=1))
+    mean = float(np.mean(per_seed))
+    if sd == 0:
+        return 0.0 if mean != 0 else 1.0
+    return t_two_sided_p(mean / (sd / math.sqrt(len(per_seed))), len(per_seed) - 1)
+
+
+def with_holm(claims: list[dict]) -> list[dict]:
+    """Each claim with its p; the primaries (PRIMARY_METRIC) also with Holm's adjusted p over them and
+    the verdict after Holm (module docstring). Claim (0) passes through unchanged."""
+    primary = {i: p_value(c.get("per_seed")) for i, c in enumerate(claims)
+               if c["metric"] == PRIMARY_METRIC and not c["claim"].startswith("(0)")}
+    adjusted = holm({str(i): p for i, p in primary.items()})
+    out = []
+    for i, c in enumerate(claims):
+        if c["claim"].startswith("(0)"):
+            out.append(c)
+        elif i in primary:
+            a = adjusted[str(i)]
+            excludes_zero = c["verdict"] in VERDICTS[:3]
+            after = c["verdict"] if a["rejected"] or not excludes_zero else AFTER_HOLM
+            out.append({**c, "primary": True, "p": a["p"], "p_holm": a["p_holm"], "verdict_holm": after})
+        else:
+            out.append({**c, "primary": False, "p": p_value(c.get("per_seed"))})
+    return out

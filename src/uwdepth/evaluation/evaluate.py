@@ -183,6 +183,14 @@ def mean_training_depth(scenes: list[layout.Scene], ids: list[str], shape: tuple
     return np.where(mean > 0, mean, fill).astype(np.float32)
 
 
+def map_abs_rel(depth_map: np.ndarray, depth: np.ndarray) -> float:
+    """AbsRel of one map for every frame, as the val pass scores a network: per frame, median-scaled,
+    then the mean over frames that have ground truth. depth_map: [H,W]; depth: [N,H,W] metres, 0 = none."""
+    scores = [depth_metrics(np.asarray(gt), depth_map)["abs_rel"] for gt in depth]
+    finite = [s for s in scores if np.isfinite(s)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
 def summarize_seeds(per_seed: dict[str, dict]) -> dict:
     """Mean and sample std (ddof 1) over seeds of the overall metrics. per_seed: s<seed> ->
     evaluate_depths result. A metric no seed could compute (no background anywhere) is NaN in both;

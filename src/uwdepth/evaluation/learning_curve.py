@@ -1,13 +1,13 @@
 """The learning-curve pilot's rule: how many steps a row trains, read from the baseline's val curve
 alone, before any verdict is seen.
 
-The pilot trains the baseline from starts 0 and 1 at a constant learning rate and scores the val
-split every few steps. The rule:
+The pilot trains the baseline at a few seeds from the fixed start (or, without one, each seed from
+its own start) at a constant learning rate and scores the val split every few steps. The rule:
 
 - the curve is the mean over the pilot's seeds of val AbsRel at each checkpoint, smoothed by a
   centred running mean over three checkpoints (one checkpoint's val score is noisy);
 - the seed spread is the sample std over seeds of val AbsRel, averaged over the checkpoints of
-  the pilot's second half;
+  the pilot's second half (from one fixed start: the noise of one run, not of its start);
 - the plateau is the first checkpoint N (at least a quarter of the pilot in) at which the last
   quarter, 3N/4 -> N, improves the curve by less than the seed spread, and all that the rest of the
   pilot still gains, curve(N) - min over later checkpoints, is less than the seed spread too (a
@@ -28,6 +28,8 @@ import numpy as np
 import pandas as pd
 
 from uwdepth.config import Params
+from uwdepth.evaluation.claims import CLAIMS
+from uwdepth.evaluation.power import seeds_for_power
 
 VAL_CURVE = Path("plots") / "metrics" / "val" / "abs_rel.tsv"  # inside a run's DVCLive folder
 
@@ -87,6 +89,46 @@ def choose_steps(curves: pd.DataFrame, budget: int) -> StepChoice:
     return StepChoice(plateau=plateau, steps=int(chosen), seed_spread=spread, budget=int(budget))
 
 
+FEWEST_SEEDS = 3  # below three, a t interval over seeds has 1 degree of freedom and decides nothing
+
+
+def seed_count(curves: pd.DataFrame, choice: StepChoice, layout_abs_rel: float, *, rows: int,
+               seconds_per_seed_step: float, train_minutes: float) -> dict:
+    """The power rule (uwdepth.evaluation.power) at the chosen steps, with the rule's seed spread (one
+    run's noise from the fixed start): claim (0) at the pilot's val difference to the average-scene
+    map (layout_abs_rel), and each paired AbsRel claim at the paper's effect (its relative change
+    applied to the pilot's val AbsRel) with the spread of a difference of two independent runs
+    (sqrt 2 times one's; pairing by seed can only shrink it); capped by the seeds that train_minutes
+    holds for `rows` rows at seconds_per_seed_step. Where that cap is below FEWEST_SEEDS, the steps
+    drop to the last checkpoint at which the budget holds FEWEST_SEEDS. curves: read_val_curves' frame.
+    Returns the steps and seeds the rows train, with every figure the rule read."""
+    spread, budget_s = choice.seed_spread, train_minutes * 60
+
+    def most_seeds(steps: int) -> int:
+        return int(budget_s / (rows * steps * seconds_per_seed_step))
+
+    steps = choice.steps
+    if most_seeds(steps) < FEWEST_SEEDS:
+        fitting = [int(n) for n in curves.index if n <= steps and most_seeds(int(n)) >= FEWEST_SEEDS]
+        steps = max(fitting) if fitting else steps
+    most = max(1, most_seeds(steps))
+    at = float(smoothed(curves.mean(axis=1)).loc[curves.index <= steps].iloc[-1])
+    difference = at - layout_abs_rel
+    claim0 = seeds_for_power(difference, spread, most, fewest=FEWEST_SEEDS)
+    paired = {f"({c.key}) {c.text}": seeds_for_power(c.paper_effect * at, spread * np.sqrt(2), most,
+                                                      fewest=FEWEST_SEEDS)
+              for c in CLAIMS if c.metric == "abs_rel"}
+    seeds = min(max([claim0["seeds"], *(p["seeds"] for p in paired.values())]), most)
+    why = "the step rule" if steps == choice.steps else f"down from {choice.steps}, so that {FEWEST_SEEDS} seeds fit"
+    reason = (f"{steps} steps ({why}); "
+              f"claim (0) needs {claim0['needed']} seeds at val difference {difference:+.4f} and spread {spread:.4f}; "
+              f"{rows} rows at {seconds_per_seed_step:.4f} s per seed and step hold {most} in {train_minutes:g} min")
+    return {"steps": steps, "seeds": seeds, "most_in_budget": most, "claim_0": claim0, "paired": paired,
+            "val_abs_rel": at, "val_difference": difference, "val_spread": spread,
+            "val_layout_abs_rel": layout_abs_rel, "seconds_per_seed_step": seconds_per_seed_step, "rows": rows,
+            "train_minutes": train_minutes, "reason": reason}
+
+
 def pilot_setting(params: Params) -> dict:
     """What a pilot's choice holds for: everything that shapes its curve. The data, its training size,
     the networks, the optimiser, the frame offsets, the starts (pretrain) and the piloted row's own
@@ -96,7 +138,7 @@ def pilot_setting(params: Params) -> dict:
     return json.loads(json.dumps({
         "data": params.data.source, "size": [params.preprocess.width, params.preprocess.height],
         "model": dataclasses.asdict(params.model), "lr": params.train.lr, "batch_size": params.train.batch_size,
-        "frame_ids": params.train.frame_ids, "row": row,
+        "frame_ids": params.train.frame_ids, "row": row, "start": params.train.init_from,
         # the starts' recipe; which seeds have one, and how often they checkpoint, shape no curve
         "pretrain": {k: v for k, v in dataclasses.asdict(params.pretrain).items() if k not in ("seeds", "checkpoint_every")},
         "loss": loss and dataclasses.asdict(loss), "augment": augment and dataclasses.asdict(augment)}))

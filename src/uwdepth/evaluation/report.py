@@ -141,8 +141,8 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
              "layout = the average-scene map (0 for the layout, a constant or any power of the layout; 1 for the "
              "ground truth). bg_ratio is the scale-free background measure: "
              "mean background disparity over the median disparity of the pixels with ground truth (lower: open water "
-             "predicted farther). start: the rows' starts (pretrain, one per seed; seed s of every row trains from "
-             "start s).", "",
+             "predicted farther). start: the rows' start (pretrain: the fixed start train.init_from names, copied for "
+             "every seed, or without one a start per seed, seed s of every row training from start s).", "",
              head, rule]
     for _, r in frame.iterrows():
         cells = [r["method"], *(r[name] for name in SWITCHES), _fmt(r["alpha"], 2)]
@@ -176,6 +176,14 @@ def _signed(value, digits: int = 4) -> str:
     return "" if value is None else f"{value:+.{digits}f}"
 
 
+def _p_cell(claim: dict) -> str:
+    """The p column: p, and Holm's adjusted p in brackets for a primary."""
+    p = claim.get("p")
+    if p is None or p != p:
+        return ""
+    return f"{p:.3f}" + (f" ({claim['p_holm']:.3f})" if claim.get("primary") else "")
+
+
 def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
     """The verdict table: each claim's rows, the paper's effect, the measured difference with its
     run-level interval and the smallest effect the run could detect, per-scene differences, verdict
@@ -193,9 +201,11 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
              "effect; *inconclusive*: otherwise. Claim (0) *holds* where its interval excludes 0 on the baseline's "
              "side, *fails* where it does not and is *not judged* without an interval. Background claims are judged on bg_ratio: BGerror, a mean "
              "disparity, moves with a network's arbitrary global scale, so it stays in the tables but decides "
-             "no verdict.", "",
-             "| claim | rows | paper | difference | 95 % interval | detectable | per scene | verdict |",
-             "|---|---|---|---|---|---|---|---|"]
+             "no verdict. p: the two-sided t test over seeds; for the registered primaries (the AbsRel claims, "
+             "docs/preregistration.md) Holm's adjusted p over them in brackets, and where Holm does not reject at "
+             "5 % a verdict that excludes 0 reads *inconclusive after Holm*.", "",
+             "| claim | rows | paper | difference | 95 % interval | detectable | per scene | p (Holm) | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for c in [*claims, *checks]:
         interval = (f"[{c['ci_low']:+.4f}, {c['ci_high']:+.4f}]" if c["ci_low"] is not None else c.get("note", ""))
         paper = ("" if c.get("paper_effect") is None else
@@ -203,9 +213,13 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
         delta = ("" if c["delta_mean"] is None else
                  f"{c['delta_mean']:+.4f}" + (f" ({100 * c['delta_relative']:+.1f} %)" if c.get("delta_relative") else ""))
         scenes = ", ".join(f"{_signed(v, 3)}" for v in c.get("per_scene", {}).values())
-        verdict = f"**{c['verdict']}**" + (f" ({c['caveat']})" if c.get("caveat") else "")
+        verdict = f"**{c['verdict']}**"
+        if c.get("verdict_holm") not in (None, c["verdict"]):
+            verdict += f"; *{c['verdict_holm']}*"
+        verdict += f" ({c['caveat']})" if c.get("caveat") else ""
+        p = _p_cell(c)
         lines.append(f"| {c['claim']} | {c['rows'][1]} vs {c['rows'][0]} | {paper} | {delta} | {interval} | "
-                     f"{_signed(c.get('detectable_effect')).lstrip('+')} | {scenes} | {verdict} |")
+                     f"{_signed(c.get('detectable_effect')).lstrip('+')} | {scenes} | {p} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 
@@ -349,6 +363,30 @@ def compute_used(summaries: dict[str, dict]) -> list[dict]:
     return seen
 
 
+def _start_line(start: str | None) -> str:
+    """Which protocol the run followed, from the pretrain stage's "from"."""
+    if not start:
+        return "- Start: not recorded"
+    if start.endswith("(every seed)"):
+        return f"- Start: {start}: the fixed start, every row and seed fine-tunes from it"
+    if "in-air twin" in start:
+        return f"- Start: {start}, one per seed: the robustness check, not the registered protocol"
+    return f"- Start: {start}"
+
+
+def registered_markdown(claims: list[dict]) -> str:
+    """The registered primaries' verdicts after Holm, one line each (empty where none was judged)."""
+    primaries = [c for c in claims if c.get("primary")]
+    if not primaries:
+        return ""
+    lines = ["## The registered primary claims (AbsRel, Holm over these)", ""]
+    for c in primaries:
+        interval = "no interval" if c["ci_low"] is None else f"[{c['ci_low']:+.4f}, {c['ci_high']:+.4f}]"
+        lines.append(f"- {c['claim']}: **{c['verdict_holm']}**, difference {_signed(c['delta_mean'])} {interval}, "
+                     f"p {c['p']:.3f}, Holm {c['p_holm']:.3f}" + (f" ({c['caveat']})" if c.get("caveat") else "") + ".")
+    return "\n".join(lines) + "\n\n"
+
+
 def results_markdown(run: dict, claims: list[dict], checks: list[dict], frame: pd.DataFrame, n_seeds: int,
                      steps_text: str, times: list[dict]) -> str:
     """reports/results.md: every number of this run's results in one generated file, with the run's
@@ -359,10 +397,15 @@ def results_markdown(run: dict, claims: list[dict], checks: list[dict], frame: p
              "this run's. Compare your own run with `dvc metrics diff` (reports/metrics/).", "",
              f"- Commit: `{run.get('commit')}`", f"- Machine: {run.get('cpu')}, {run.get('cores')} cores{gpu}, "
              f"torch {run.get('torch')}", f"- Data: `data/raw` md5 `{run.get('data_raw_md5')}`",
+             _start_line(run.get("start")),
+             "- Registered: " + (f"[docs/preregistration.md](../docs/preregistration.md) as of commit "
+                                 f"`{run['preregistration']}`" if run.get("preregistration")
+                                 else "no pre-registration"),
              "- Trained on: " + ("; ".join(f"{c.get('card') or c.get('device')} in {c.get('precision')}"
                                           for c in run.get("compute") or []) or "not recorded"), "",
              "## Does the baseline beat the average-scene map?", "", precondition_markdown(claims), steps_text, "",
-             ablation_markdown(frame, n_seeds), claims_markdown(claims, checks), "## Training time", "",
+             registered_markdown(claims), ablation_markdown(frame, n_seeds), claims_markdown(claims, checks),
+             "## Training time", "",
              "| stage | runs side by side | longest run, s | frames/s per run |", "|---|---|---|---|"]
     for t in times:
         fps = ", ".join(f"{f:.1f}" for f in t["frames_per_s"] if f is not None)

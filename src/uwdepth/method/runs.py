@@ -313,6 +313,14 @@ def pretrained_init(folder: Path, seed: int) -> Path | None:
     return start
 
 
+def row_starts(init_from: str | None, folder: Path, seeds: list[int]) -> dict[int, Path | None]:
+    """Where each seed's run starts: the fixed start that train.init_from names, for every seed, or
+    else the pretrain stage's start of that seed in folder (pretrained_init; None: random weights)."""
+    if init_from:
+        return dict.fromkeys(seeds, Path(init_from))
+    return {seed: pretrained_init(folder, seed) for seed in seeds}
+
+
 def describe_start(folder: Path, seed: int) -> dict:
     """Which start seed's run trained from, for its row's summary: the start's folder, what it was
     trained from (the pretrain folder's INFO.json) and the SHA-256 of each weight file, or a random

@@ -47,7 +47,7 @@ SCALES = (0, 1, 2, 3)
 
 def baseline_run(seed: int, steps: int, batch_size: int, lr: float) -> RunConfig:
     """The baseline recipe at full width: alpha 0.15, no automasking, the default augmentation."""
-    return RunConfig(model=FULL_WIDTH, loss=LossConfig(alpha=0.15, automask=False), augment=AugmentConfig(),
+    return RunConfig(model=FULL_WIDTH, loss=LossConfig(alpha=0.15, smoothness=1e-3, automask=False), augment=AugmentConfig(),
                      steps=steps, batch_size=batch_size, lr=lr, lr_step=steps, seed=seed, checkpoint_every=steps,
                      log_every=max(1, steps // 10), device="cpu", validate=False, keep="last")
 

@@ -514,7 +514,7 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
 
     batch = _synthetic_batch(batch_size, height, width)
     model = ModelConfig(width=1.0, pose_width=1.0)
-    loss = LossConfig(alpha=0.15, automask=True)  # Monodepth2's: 0.85 SSIM + 0.15 L1, automasking
+    loss = LossConfig(alpha=0.15, smoothness=1e-3, automask=True)  # Monodepth2's: 0.85 SSIM + 0.15 L1, automasking
     try:
         with monodepth2_imports() as trainer, lanes_for(torch.device("cpu"), model) as lanes:  # ours as training runs it
             original = monodepth2_step(trainer, batch["inputs"], batch["K"])
