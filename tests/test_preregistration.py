@@ -6,6 +6,7 @@ import json
 import re
 import subprocess
 
+import pytest
 import yaml
 
 from conftest import REPO
@@ -48,3 +49,18 @@ def test_the_seeds_are_new():
 
 def _git(*args) -> str:
     return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True).stdout.strip()
+
+
+def _ancestor(older: str, newer: str) -> bool:
+    return subprocess.run(["git", "merge-base", "--is-ancestor", older, newer], cwd=REPO).returncode == 0
+
+
+@pytest.mark.skipif(not (REPO / ".git").exists(), reason="not a git checkout")
+def test_the_registration_came_before_the_run_and_the_report_names_it():
+    added = _git("log", "--diff-filter=A", "--format=%h", "--", "docs/preregistration.md").splitlines()
+    assert added, "docs/preregistration.md is not committed"
+    run = json.loads((REPO / "reports" / "run.json").read_text())
+    assert not run["commit"].endswith("+changes"), "the run's code was not committed"
+    assert _ancestor(added[-1], run["commit"]), "the run's code is older than its registration"
+    named = re.search(r"Registered: .*? as of commit `([0-9a-f]+)`", (REPO / "reports" / "results.md").read_text())
+    assert named and named.group(1) == _git("log", "-1", "--format=%h", run["commit"], "--", "docs/preregistration.md")

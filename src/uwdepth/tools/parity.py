@@ -36,6 +36,7 @@ from uwdepth.errors import UwdepthError, run_cli
 from uwdepth.evaluation import evaluate
 from uwdepth.evaluation.claims import run_level_interval
 from uwdepth.machine import describe_machine
+from uwdepth.method.geometry import rotation_from_axis_angle
 from uwdepth.method.train import Batcher, RunConfig, train, training_losses
 from uwdepth.models import checkpoint as ckpt
 from uwdepth.models.build import build_networks, model_info
@@ -47,7 +48,8 @@ SCALES = (0, 1, 2, 3)
 
 def baseline_run(seed: int, steps: int, batch_size: int, lr: float) -> RunConfig:
     """The baseline recipe at full width: alpha 0.15, no automasking, the default augmentation."""
-    return RunConfig(model=FULL_WIDTH, loss=LossConfig(alpha=0.15, smoothness=1e-3, automask=False), augment=AugmentConfig(),
+    monodepth2_loss = LossConfig(alpha=0.15, smoothness=1e-3, automask=False)  # its defaults
+    return RunConfig(model=FULL_WIDTH, loss=monodepth2_loss, augment=AugmentConfig(),
                      steps=steps, batch_size=batch_size, lr=lr, lr_step=steps, seed=seed, checkpoint_every=steps,
                      log_every=max(1, steps // 10), device="cpu", validate=False, keep="last")
 
@@ -216,6 +218,27 @@ def first_step_in_float64(trainer_module, run: RunConfig, cache: Cache, init: Pa
         torch.set_default_dtype(default)
 
 
+@contextlib.contextmanager
+def _unit_axis():
+    """Monodepth2's rotation with a unit axis (Rodrigues' formula exactly, as uwdepth's): its own
+    divides the axis-angle vector by (angle + 1e-7), which leaves the axis short by about 1e-7/angle,
+    a difference float64 keeps and that weighs most at the start, where the rotations are smallest."""
+    layers = sys.modules["layers"]  # Monodepth2's, imported with its trainer
+    original = layers.rot_from_axisangle
+
+    def exact(vec: torch.Tensor) -> torch.Tensor:
+        rot = torch.zeros((vec.shape[0], 4, 4), dtype=vec.dtype, device=vec.device)
+        rot[:, :3, :3] = rotation_from_axis_angle(vec.reshape(-1, 3))
+        rot[:, 3, 3] = 1
+        return rot
+
+    layers.rot_from_axisangle = exact
+    try:
+        yield
+    finally:
+        layers.rot_from_axisangle = original
+
+
 def _first_step(trainer_module, run: RunConfig, cache: Cache, init: Path) -> dict:
     t = monodepth2_trainer(trainer_module, run, cache.height, cache.width, init)
     for module in t.models.values():
@@ -331,6 +354,13 @@ def lockstep_markdown(result: dict, cpu: str) -> str:
         f"{f64['grad_norm_rel_diff']:.1e} (gradient norm): "
         + ("the float32 difference is rounding." if f64["grad_norm_rel_diff"] < 1e-9 else
            "a difference that float64 does not remove, so not rounding alone."))
+    unit = s.get("first_step_float64_unit_axis")
+    if unit is not None:
+        rounding += (" With Monodepth2's rotation given a unit axis (its axis-angle vector is divided by "
+                     "angle + 1e-7, so its axis falls short of unit length by about 1e-7/angle), they are "
+                     f"{unit['loss_rel_diff']:.1e} and {unit['grad_norm_rel_diff']:.1e}: "
+                     + ("that epsilon is the whole difference; the rest of the float32 gap is rounding."
+                        if unit["grad_norm_rel_diff"] < 1e-9 else "the epsilon is not the whole difference."))
     parted = (f"the losses part (relative difference above {s['parted']:g}) at step {s['parted_at']}" if
               s["parted_at"] is not None else f"the losses stay within {s['parted']:g} for all {s['steps']} steps")
     lines = ["# Quality parity, step by step: Monodepth2's Trainer.process_batch against uwdepth's step", "",
@@ -362,8 +392,12 @@ def run_lockstep(seed: int, steps: int, batch_size: int, lr: float, work: Path, 
     with monodepth2_imports() as trainer_module:
         rows = lockstep(trainer_module, run, cache, init)
         in_float64 = first_step_in_float64(trainer_module, run, cache, init)
+        with _unit_axis():
+            unit_axis = first_step_in_float64(trainer_module, run, cache, init)
     return {"seed": seed, "steps": steps, "batch_size": batch_size, "lr": lr, "size": [cache.width, cache.height],
-            "threads": torch.get_num_threads(), "summary": {**lockstep_summary(rows), "first_step_float64": in_float64},
+            "threads": torch.get_num_threads(),
+            "summary": {**lockstep_summary(rows), "first_step_float64": in_float64,
+                        "first_step_float64_unit_axis": unit_axis},
             "rows": rows}
 
 
