@@ -28,7 +28,7 @@ def parity_data(tiny_cache, tmp_path_factory):
     (data / "raw").symlink_to(tiny_cache / "raw")
     _, scenes = layout.load_dataset(data / "raw")
     split = layout.split_scenes(scenes, test_frames=2, val_frames=1, train_only=[])
-    cache.build_cache(scenes, split, data / "cache", 96, 64, HomomorphicConfig(variants=1), progress=False)
+    cache.build_cache(scenes, split, data / "cache", 96, 64, homomorphic=HomomorphicConfig(variants=1), progress=False)
     (data / "splits").mkdir()
     (data / "splits" / "train.txt").write_text("\n".join(Cache(data / "cache").split("train").ids) + "\n")
     return data
@@ -62,8 +62,8 @@ def test_both_sides_start_alike_and_compute_the_same_loss_on_the_same_batch(pari
                 trainer_module.F.grid_sample = sample
 
         with torch.no_grad():
-            ours = float(training_losses(nets.depth, nets.pose, batch, run.loss, run.model, run.frame_ids,
-                                         torch.Generator().manual_seed(0))["loss"])
+            ours = float(training_losses(nets.depth, nets.pose, batch, run.loss, run.model, frame_ids=run.frame_ids,
+                                         noise_generator=torch.Generator().manual_seed(0))["loss"])
         # Monodepth2 normalises pixel coordinates by (W - 1) for align_corners=True sampling, but under
         # torch >= 1.3 grid_sample defaults to False: its warp is off by up to half a pixel. With that
         # one setting as Monodepth2 meant it, the two losses are the same number.
@@ -85,10 +85,16 @@ def test_parity_writes_both_sides_and_an_interval(parity_data, tmp_path):
 
 def test_the_two_steps_agree_step_by_step_from_the_same_weights(parity_data, tmp_path):
     """Lockstep: at step 0 the two losses and gradient norms are one computation (float32 rounding);
-    the report names the step where they part, or says they did not."""
+    with Monodepth2's rotation given a unit axis they are one computation in float64 too; the report
+    names the step where they part, or says they did not, both as Monodepth2 is and with the unit axis."""
     result = parity.run_lockstep(0, steps=3, batch_size=2, lr=1e-4, work=tmp_path, data=parity_data)
     summary, rows = result["summary"], result["rows"]
     assert summary["agree_at_start"], summary
     assert [r["step"] for r in rows] == [0, 1, 2] and all(r["loss_rel_diff"] < parity.PARTED for r in rows)
     text = parity.lockstep_markdown(result, "a CPU")
-    assert "They agree at step 0" in text and "stay within" in text and text.count("\n| ") == 4
+    assert summary["first_step_float64_unit_axis"]["grad_norm_rel_diff"] < 1e-9, summary
+    assert [r["step"] for r in result["unit_axis"]["rows"]] == [0, 1, 2]
+    float64 = result["unit_axis"]["float64_rows"]
+    assert len(float64) == 3 and max(max(r["loss_rel_diff"], r["grad_norm_rel_diff"]) for r in float64) < 1e-9
+    assert "They agree at step 0" in text and "stay within" in text and text.count("\n| ") == 2 * 4
+    assert "In float64 they agree step by step" in text

@@ -43,6 +43,7 @@ from uwdepth.models.build import build_networks, model_info
 from uwdepth.tools.bench.monodepth2 import monodepth2_imports
 
 FULL_WIDTH = ModelConfig(width=1.0, pose_width=1.0)
+FLOAT64_STEPS = 20  # the lockstep steps run again in float64, with the unit axis
 SCALES = (0, 1, 2, 3)
 
 
@@ -171,49 +172,61 @@ def _monodepth2_as_meant(trainer_module):
         trainer_module.F.grid_sample, torch.Tensor.cuda = sample, cuda
 
 
-def lockstep(trainer_module, run: RunConfig, cache: Cache, init: Path) -> list[dict]:
+def lockstep(trainer_module, run: RunConfig, cache: Cache, init: Path, *, float64: bool = False) -> list[dict]:
     """Both steps side by side from the same weights on the same batch k at step k, each then taking
     its own Adam step: per step, each side's loss and gradient norm (before its step) and their
     relative differences. uwdepth's side is the training step as train() runs it (channels_last
-    networks, training_losses, backward, Adam at a constant rate)."""
-    t = monodepth2_trainer(trainer_module, run, cache.height, cache.width, init)
-    theirs = [p for m in t.models.values() for p in m.parameters()]
-    nets = build_networks(run.model)
-    ckpt.load_weights(init, nets.depth, nets.pose)
-    for net in (nets.depth, nets.pose):
-        net.to(memory_format=torch.channels_last).train()
-    ours = list(nets.depth.parameters()) + list(nets.pose.parameters())
-    optimizers = torch.optim.Adam(theirs, lr=run.lr), torch.optim.Adam(ours, lr=run.lr)
-    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
-                      run.augment)
-    rows = []
-    with _monodepth2_as_meant(trainer_module):
-        for step in range(run.steps):
-            batch = batcher.batch(step, run.batch_size, run.seed)
-            loss_m = t.process_batch(monodepth2_inputs(batch, run.frame_ids))[1]["loss"]
-            loss_u = training_losses(nets.depth, nets.pose, batch, run.loss, run.model, run.frame_ids,
-                                     torch.Generator().manual_seed(step))["loss"]
-            for optimizer, loss in zip(optimizers, (loss_m, loss_u)):
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-            norms = _grad_norm(theirs), _grad_norm(ours)
-            for optimizer in optimizers:
-                optimizer.step()
-            losses = float(loss_m.detach()), float(loss_u.detach())
-            rows.append({"step": step, "loss_monodepth2": losses[0], "loss_uwdepth": losses[1],
-                         "loss_rel_diff": abs(losses[1] - losses[0]) / abs(losses[0]),
-                         "grad_norm_monodepth2": norms[0], "grad_norm_uwdepth": norms[1],
-                         "grad_norm_rel_diff": abs(norms[1] - norms[0]) / norms[0]})
+    networks, training_losses, backward, Adam at a constant rate). float64: both sides in float64,
+    where a float32 difference that is rounding falls to float64's and a real one stays."""
+    with _default_dtype(torch.float64 if float64 else torch.get_default_dtype()):
+        t = monodepth2_trainer(trainer_module, run, cache.height, cache.width, init)
+        nets = build_networks(run.model)
+        ckpt.load_weights(init, nets.depth, nets.pose)
+        if float64:
+            for module in (*t.models.values(), nets.depth, nets.pose):
+                module.double()
+            t.backproject_depth = {0: t.backproject_depth[0].double()}
+            t.project_3d = {0: t.project_3d[0].double()}
+        for net in (nets.depth, nets.pose):
+            net.to(memory_format=torch.channels_last).train()
+        theirs = [p for m in t.models.values() for p in m.parameters()]
+        ours = list(nets.depth.parameters()) + list(nets.pose.parameters())
+        optimizers = torch.optim.Adam(theirs, lr=run.lr), torch.optim.Adam(ours, lr=run.lr)
+        batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
+                          run.augment)
+        rows = []
+        with _monodepth2_as_meant(trainer_module):
+            for step in range(run.steps):
+                batch = batcher.batch(step, run.batch_size, run.seed)
+                if float64:
+                    batch = {k: v.double() for k, v in batch.items()}
+                loss_m = t.process_batch(monodepth2_inputs(batch, run.frame_ids))[1]["loss"]
+                loss_u = training_losses(nets.depth, nets.pose, batch, run.loss, run.model, frame_ids=run.frame_ids,
+                                         noise_generator=torch.Generator().manual_seed(step))["loss"]
+                for optimizer, loss in zip(optimizers, (loss_m, loss_u)):
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                norms = _grad_norm(theirs), _grad_norm(ours)
+                for optimizer in optimizers:
+                    optimizer.step()
+                rows.append(_step_row(step, (float(loss_m.detach()), float(loss_u.detach())), norms))
     return rows
 
 
-def first_step_in_float64(trainer_module, run: RunConfig, cache: Cache, init: Path) -> dict:
-    """Step 0 of :func:`lockstep` with both sides in float64: where the float32 difference is rounding,
-    it falls to float64's; a real difference in the computation stays."""
+def _step_row(step: int, losses: tuple[float, float], norms: tuple[float, float]) -> dict:
+    return {"step": step, "loss_monodepth2": losses[0], "loss_uwdepth": losses[1],
+            "loss_rel_diff": abs(losses[1] - losses[0]) / abs(losses[0]),
+            "grad_norm_monodepth2": norms[0], "grad_norm_uwdepth": norms[1],
+            "grad_norm_rel_diff": abs(norms[1] - norms[0]) / norms[0]}
+
+
+@contextlib.contextmanager
+def _default_dtype(dtype: torch.dtype):
+    """Monodepth2 makes its transforms in the default type."""
     default = torch.get_default_dtype()
-    torch.set_default_dtype(torch.float64)  # Monodepth2 makes its transforms in the default type
+    torch.set_default_dtype(dtype)
     try:
-        return _first_step(trainer_module, run, cache, init)
+        yield
     finally:
         torch.set_default_dtype(default)
 
@@ -239,32 +252,6 @@ def _unit_axis():
         layers.rot_from_axisangle = original
 
 
-def _first_step(trainer_module, run: RunConfig, cache: Cache, init: Path) -> dict:
-    t = monodepth2_trainer(trainer_module, run, cache.height, cache.width, init)
-    for module in t.models.values():
-        module.double()
-    t.backproject_depth = {0: t.backproject_depth[0].double()}
-    t.project_3d = {0: t.project_3d[0].double()}
-    nets = build_networks(run.model)
-    ckpt.load_weights(init, nets.depth, nets.pose)
-    nets.depth.double().train()
-    nets.pose.double().train()
-    batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids,
-                      run.augment)
-    batch = {k: v.double() for k, v in batcher.batch(0, run.batch_size, run.seed).items()}
-    with _monodepth2_as_meant(trainer_module):
-        loss_m = t.process_batch(monodepth2_inputs(batch, run.frame_ids))[1]["loss"]
-        loss_u = training_losses(nets.depth, nets.pose, batch, run.loss, run.model, run.frame_ids,
-                                 torch.Generator().manual_seed(0))["loss"]
-    loss_m.backward()
-    loss_u.backward()
-    norms = (_grad_norm([p for m in t.models.values() for p in m.parameters()]),
-             _grad_norm(list(nets.depth.parameters()) + list(nets.pose.parameters())))
-    losses = float(loss_m.detach()), float(loss_u.detach())
-    return {"loss_rel_diff": abs(losses[1] - losses[0]) / abs(losses[0]),
-            "grad_norm_rel_diff": abs(norms[1] - norms[0]) / norms[0]}
-
-
 def lockstep_summary(rows: list[dict]) -> dict:
     """Whether the steps agree at the start (within AGREE) and the first step they part (PARTED)."""
     parted = next((r["step"] for r in rows if r["loss_rel_diff"] > PARTED), None)
@@ -283,10 +270,10 @@ def score(folder: Path, cache: Cache, raw: Path, splits: Path) -> dict:
     layout_map = evaluate.mean_training_depth(scenes, layout.read_split(splits, "train"), test[0].gt.shape)
     net, info = ckpt.load_depth_model(folder)
     disps = evaluate.predict_disparity(net, np.asarray(split.frames), info["min_depth"], info["max_depth"])
-    return evaluate.evaluate_depths(test, None, list(disps), 1e-3, 80.0, layout_map)["overall"]
+    return evaluate.evaluate_depths(test, None, list(disps), 1e-3, 80.0, layout_map=layout_map)["overall"]
 
 
-def parity(seeds: list[int], steps: int, batch_size: int, lr: float, work: Path, data: Path = Path("data")) -> dict:
+def parity(seeds: list[int], steps: int, batch_size: int, lr: float, work: Path, *, data: Path = Path("data")) -> dict:
     """Both sides for every seed; per-seed metrics and the differences' intervals."""
     cache = Cache(data / "cache")
     per_seed = {}
@@ -372,33 +359,65 @@ def lockstep_markdown(result: dict, cpu: str) -> str:
              f"{verdict}; {parted}.{rounding} From step 1 on each side trains its own weights, so a difference "
              "at step 0 grows as training amplifies it: the curves part gradually rather than at a step that "
              "changes the computation.", "",
-             "| step | loss, Monodepth2 | loss, uwdepth | relative difference | gradient norm, Monodepth2 | "
+             *_step_table(rows, s)]
+    if result.get("unit_axis") is not None:
+        lines += _unit_axis_markdown(result["unit_axis"])
+    return "\n".join(lines) + "\n"
+
+
+def _unit_axis_markdown(unit: dict) -> list[str]:
+    """The section of the steps with Monodepth2's rotation given a unit axis: float64 first, then float32."""
+    u, f64 = unit["summary"], unit.get("float64_rows") or []
+    worst = {k: max(r[f"{k}_rel_diff"] for r in f64) for k in ("loss", "grad_norm")} if f64 else None
+    exact = worst is not None and max(worst.values()) < 1e-9
+    in_float64 = "" if worst is None else (
+        f"In float64 they agree step by step: over the first {len(f64)} steps the largest relative differences are "
+        f"{worst['loss']:.1e} (loss) and {worst['grad_norm']:.1e} (gradient norm). " if exact else
+        f"In float64, over the first {len(f64)} steps the largest relative differences are {worst['loss']:.1e} "
+        f"(loss) and {worst['grad_norm']:.1e} (gradient norm): more than rounding. ")
+    start = u["first_step_rel_diff"]
+    agree = "they agree at step 0" if u["agree_at_start"] else "they do NOT agree at step 0"
+    parted = (f"the losses part (above {u['parted']:g}) at step {u['parted_at']}" if u["parted_at"] is not None
+              else f"the losses stay within {u['parted']:g} for all {u['steps']} steps")
+    return ["", "## With Monodepth2's rotation given a unit axis", "",
+            f"The same steps with that one difference removed. {in_float64}In float32 {agree} (relative differences "
+            f"{start['loss']:.1e} and {start['grad_norm']:.1e}), and {parted}"
+            + (": what parts them there is float32 rounding, amplified by training." if exact else "."), "",
+            *_step_table(unit["rows"], u)]
+
+
+def _step_table(rows: list[dict], summary: dict) -> list[str]:
+    """About twenty rows of the step-by-step table, with the last step and the step where they part."""
+    lines = ["| step | loss, Monodepth2 | loss, uwdepth | relative difference | gradient norm, Monodepth2 | "
              "gradient norm, uwdepth | relative difference |", "|---|---|---|---|---|---|---|"]
     shown = {r["step"] for r in rows if r["step"] % max(1, len(rows) // 20) == 0} | {rows[-1]["step"]}
-    if s["parted_at"] is not None:
-        shown.add(s["parted_at"])
+    if summary["parted_at"] is not None:
+        shown.add(summary["parted_at"])
     for r in rows:
         if r["step"] in shown:
             lines.append(f"| {r['step']} | {r['loss_monodepth2']:.6f} | {r['loss_uwdepth']:.6f} | "
                          f"{r['loss_rel_diff']:.1e} | {r['grad_norm_monodepth2']:.5f} | {r['grad_norm_uwdepth']:.5f} | "
                          f"{r['grad_norm_rel_diff']:.1e} |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
-def run_lockstep(seed: int, steps: int, batch_size: int, lr: float, work: Path, data: Path = Path("data")) -> dict:
+def run_lockstep(seed: int, steps: int, batch_size: int, lr: float, work: Path, *, data: Path = Path("data")) -> dict:
     cache = Cache(data / "cache")
     run = baseline_run(seed, steps, batch_size, lr)
     init = initial_weights(run, cache, work / f"lockstep_s{seed}" / "init")
     with monodepth2_imports() as trainer_module:
         rows = lockstep(trainer_module, run, cache, init)
-        in_float64 = first_step_in_float64(trainer_module, run, cache, init)
+        in_float64 = lockstep(trainer_module, dataclasses.replace(run, steps=1), cache, init, float64=True)
         with _unit_axis():
-            unit_axis = first_step_in_float64(trainer_module, run, cache, init)
+            unit_float64 = lockstep(trainer_module, dataclasses.replace(run, steps=min(FLOAT64_STEPS, steps)), cache,
+                                    init, float64=True)
+            unit_rows = lockstep(trainer_module, run, cache, init)
     return {"seed": seed, "steps": steps, "batch_size": batch_size, "lr": lr, "size": [cache.width, cache.height],
             "threads": torch.get_num_threads(),
-            "summary": {**lockstep_summary(rows), "first_step_float64": in_float64,
-                        "first_step_float64_unit_axis": unit_axis},
-            "rows": rows}
+            "summary": {**lockstep_summary(rows), "first_step_float64": in_float64[0],
+                        "first_step_float64_unit_axis": unit_float64[0]},
+            "rows": rows, "unit_axis": {"summary": lockstep_summary(unit_rows), "rows": unit_rows,
+                                        "float64_rows": unit_float64}}
 
 
 def main(argv=None) -> int:
