@@ -12,6 +12,7 @@ stages:
       - src/uwdepth/checksum.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/download.py
@@ -44,6 +45,7 @@ stages:
       - src/uwdepth/checksum.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
       - src/uwdepth/data/cache.py
@@ -71,6 +73,7 @@ stages:
       - src/uwdepth/codebase.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/memory.py
       - src/uwdepth/device.py
       - src/uwdepth/gpus.py
@@ -120,6 +123,7 @@ stages:
       - src/uwdepth/atomic.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/textfiles.py
     params:
       - ablations
@@ -140,6 +144,7 @@ stages:
         - src/uwdepth/codebase.py
         - src/uwdepth/composition.py
         - src/uwdepth/config.py
+        - src/uwdepth/comparisons.py
         - src/uwdepth/memory.py
         - src/uwdepth/device.py
         - src/uwdepth/gpus.py
@@ -186,6 +191,7 @@ stages:
       - src/uwdepth/checksum.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/device.py
       - src/uwdepth/gpus.py
       - src/uwdepth/stats.py
@@ -219,6 +225,7 @@ stages:
       - src/uwdepth/checksum.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/device.py
       - src/uwdepth/gpus.py
       - src/uwdepth/stats.py
@@ -257,6 +264,7 @@ stages:
         - src/uwdepth/checksum.py
         - src/uwdepth/composition.py
         - src/uwdepth/config.py
+        - src/uwdepth/comparisons.py
         - src/uwdepth/device.py
         - src/uwdepth/gpus.py
         - src/uwdepth/stats.py
@@ -296,6 +304,7 @@ stages:
       - src/uwdepth/codebase.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/memory.py
       - src/uwdepth/device.py
       - src/uwdepth/gpus.py
@@ -332,6 +341,7 @@ stages:
       - src/uwdepth/codebase.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
       - src/uwdepth/memory.py
       - src/uwdepth/device.py
       - src/uwdepth/gpus.py
@@ -372,6 +382,8 @@ stages:
       - src/uwdepth/checksum.py
       - src/uwdepth/composition.py
       - src/uwdepth/config.py
+      - src/uwdepth/comparisons.py
+      - src/uwdepth/paper.py
       - src/uwdepth/stats.py
       - src/uwdepth/data/__init__.py
       - src/uwdepth/data/augment.py
@@ -392,6 +404,7 @@ stages:
       - src/uwdepth/method/__init__.py
       - src/uwdepth/method/geometry.py
       - src/uwdepth/method/losses.py
+      - src/uwdepth/method/ssim.py
       - src/uwdepth/models
       - reports/eval
       - data/eval

@@ -147,6 +147,7 @@ eval:
   max_depth: 80.0
   bg_scenes: []
   batch_size: 16
+  zero_shot: {}
 report:
   preview_frames: 4
   max_frame_gap: 6

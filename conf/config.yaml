@@ -173,6 +173,7 @@ eval:
   max_depth: 80.0
   bg_scenes: ???             # empty: every scene with background masks
   batch_size: 16
+  zero_shot: {}              # a zero-shot comparison row's weights folder by name (src/uwdepth/comparisons.py)
 
 report:
   preview_frames: 4

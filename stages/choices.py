@@ -42,8 +42,9 @@ def main(argv=None):
     results = []
     for q in (q for q in QUESTIONS if q.phase == args.phase):
         scores = {label: run_option(f"{q.name}={label}",
-                                    option_runs(params, settings, q.phase, args.seeds, args.fine_tune_steps, scale,
-                                                train), cache, start, params.train.device, params.hardware, REPORTS)
+                                    option_runs(params, settings, q.phase, args.seeds, args.fine_tune_steps,
+                                                scale=scale, train=train),
+                                    cache, start, params.train.device, hardware=params.hardware, reports=REPORTS)
                   for label, settings in q.options.items()}
         results.append(pick(q, scores))
         means = ", ".join(f"{label} {score['mean']:.4f}" for label, score in results[-1]["options"].items())

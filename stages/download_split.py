@@ -19,7 +19,7 @@ def main(argv=None):
     train_size = (params.preprocess.width, params.preprocess.height)
     with stage_outputs() as out:
         raw = out.dir(RAW)
-        motion = sources.build_raw(cfg.source, cfg.synthetic, cfg.flsea, cfg.folder, raw, DOWNLOADS,
+        motion = sources.build_raw(cfg.source, cfg.synthetic, cfg.flsea, cfg.folder, raw, download_dir=DOWNLOADS,
                                    train_size=train_size, target_px=cfg.motion_target_px,
                                    workers=len(os.sched_getaffinity(0)), embedded_twin=cfg.embedded_twin)
         source, scenes = layout.load_dataset(raw)

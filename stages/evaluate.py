@@ -47,8 +47,11 @@ def main(argv=None):
         mean_depth = evaluate.mean_training_depth(scenes, layout.read_split("data/splits", "train"), test[0].gt.shape)
         if args.priors:
             rows = evaluate.evaluate_priors(test, frames, mean_depth, cfg.min_depth, cfg.max_depth)
+            rows |= evaluate.evaluate_zero_shot(test, frames, cfg.zero_shot, cfg.min_depth, cfg.max_depth,
+                                                layout_map=mean_depth)
             evaluate.write_per_frame(frames_dir / "per_frame.csv", rows)
-            out.write_json(report, {"ablation": name, "rows": {k: evaluate.without_frames(v) for k, v in rows.items()}})
+            out.write_json(report, {"ablation": name, "rows": {k: evaluate.without_frames(v) for k, v in rows.items()},
+                                    "zero_shot_weights": {k: v for k, v in cfg.zero_shot.items() if v}})
             print("evaluate@priors: " + ", ".join(f"{k} AbsRel {v['overall']['abs_rel']:.3f}" for k, v in rows.items()))
             return 0
         # a queued experiment's GPU of its own (the priors, numpy only, take none)
@@ -62,9 +65,11 @@ def main(argv=None):
         per_seed = {}
         for seed, folder in folders.items():
             net, info = ckpt.load_depth_model(folder)
-            disps = evaluate.predict_disparity(net, frames, info["min_depth"], info["max_depth"], cfg.batch_size, device)
+            disps = evaluate.predict_disparity(net, frames, info["min_depth"], info["max_depth"], cfg.batch_size,
+                                               device=device)
             np.save(frames_dir / f"disp_{seed}.npy", disps.astype(np.float16))
-            per_seed[seed] = evaluate.evaluate_depths(test, None, list(disps), cfg.min_depth, cfg.max_depth, mean_depth)
+            per_seed[seed] = evaluate.evaluate_depths(test, None, list(disps), cfg.min_depth, cfg.max_depth,
+                                                      layout_map=mean_depth)
         evaluate.write_per_frame(frames_dir / "per_frame.csv", per_seed)
         result = evaluate.seeds_report(name, per_seed)
         out.write_json(report, result)

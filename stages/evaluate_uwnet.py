@@ -44,7 +44,7 @@ def main(argv=None):
         disps = 1.0 / depth
         np.save(frames_dir / "disp_s0.npy", disps.astype(np.float16))
         layout_map = evaluate.mean_training_depth(scenes, layout.read_split("data/splits", "train"), test[0].gt.shape)
-        result = evaluate.evaluate_depths(test, None, list(disps), cfg.min_depth, cfg.max_depth, layout_map)
+        result = evaluate.evaluate_depths(test, None, list(disps), cfg.min_depth, cfg.max_depth, layout_map=layout_map)
         evaluate.write_per_frame(frames_dir / "per_frame.csv", {"s0": result})
         report = evaluate.seeds_report("uwnet", {"s0": result}, convention=(
             "depth = (channel 4 + 1) / 2 * max_depth; disparity = 1 / depth (metres of the RGB-D set)"))

@@ -14,11 +14,10 @@ from pathlib import Path
 
 from uwdepth.atomic import atomic_write_text, to_json
 from uwdepth.config import load_params, resolution_scale
-from uwdepth.data import layout
 from uwdepth.data.cache import Cache
 from uwdepth.device import claim_compute
 from uwdepth.errors import ConfigError, run_cli
-from uwdepth.evaluation.evaluate import map_abs_rel, mean_training_depth
+from uwdepth.evaluation.evaluate import average_scene_val_abs_rel
 from uwdepth.evaluation.learning_curve import choose_steps, pilot_setting, read_val_curves, seed_count
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.machine import describe_machine
@@ -57,10 +56,9 @@ def main(argv=None):
             for seed in cfg.seeds]
     workers, threads, gpus = plan_stage(len(runs), train.device, params.hardware)
     summary = train_ablation("pilot", runs, cache, Path("data/pilot"), Path("data/checkpoints/pilot"),
-                             REPORTS / "curves", REPORTS / "train.json", starts,
+                             live_dir=REPORTS / "curves", summary_path=REPORTS / "train.json", starts=starts,
                              extra={"row": cfg.row, "constant_lr": train.lr, "compute": compute.describe()},
-                             workers=workers,
-                             threads=threads, val_metrics=depth_metrics, gpus=gpus)
+                             workers=workers, threads=threads, val_metrics=depth_metrics, gpus=gpus)
     fps = [r["frames_per_s"] for r in summary["runs"].values()]
     print(f"pilot: {cfg.row}, {len(runs)} seed(s), {cfg.steps} steps at {fps} frames/s")
     return write_choice(params)
@@ -74,20 +72,15 @@ def write_choice(params) -> int:
     trained = json.loads((REPORTS / "train.json").read_text())
     threads = trained["threads_per_worker"]  # each seed's, not this process's
     seconds_per_step = max(r["seconds"] for r in trained["runs"].values()) / cfg.steps  # the seeds side by side
-    _, scenes = layout.load_dataset("data/raw")
-    val = Cache("data/cache").split("val")
-    average = mean_training_depth(scenes, layout.read_split("data/splits", "train"), val.depth.shape[1:])
-    seeds = seed_count(read_val_curves(REPORTS / "curves", cfg.seeds), choice, map_abs_rel(average, val.depth),
+    average = average_scene_val_abs_rel(Path("data/raw"), Path("data/splits"), Cache("data/cache").split("val").depth)
+    seeds = seed_count(read_val_curves(REPORTS / "curves", cfg.seeds), choice, average,
                        rows=len(params.ablations), seconds_per_seed_step=seconds_per_step / len(cfg.seeds),
                        train_minutes=cfg.train_minutes)
     reason = f"{choice.reason}; {seeds['reason']}"
-    atomic_write_text(REPORTS / "choice.json", to_json({**dataclasses.asdict(choice), "reason": reason,
-                                                        "steps": seeds["steps"], "step_rule_steps": choice.steps,
-                                                        "power": seeds,
-                                                        "row": cfg.row, "seeds": cfg.seeds, "pilot_steps": cfg.steps,
-                                                        "val_every": cfg.val_every,
-                                                        "setting": pilot_setting(params),
-                                                        "machine": {**describe_machine(), "threads": threads}}))
+    record = {**dataclasses.asdict(choice), "reason": reason, "steps": seeds["steps"], "step_rule_steps": choice.steps,
+              "power": seeds, "row": cfg.row, "seeds": cfg.seeds, "pilot_steps": cfg.steps, "val_every": cfg.val_every,
+              "setting": pilot_setting(params), "machine": {**describe_machine(), "threads": threads}}
+    atomic_write_text(REPORTS / "choice.json", to_json(record))
     print(f"pilot: {choice.reason}")
     print(f"pilot: {seeds['seeds']} seeds, {seeds['steps']} steps ({seeds['reason']})")
     return 0

@@ -22,7 +22,7 @@ def main(argv=None):
     splits = layout.read_splits("data/splits")
     with stage_outputs() as out:
         manifest = cache.build_cache(scenes, splits, out.dir(CACHE), params.preprocess.width, params.preprocess.height,
-                                     params.augment.homomorphic, seed=params.data.synthetic.seed)
+                                     homomorphic=params.augment.homomorphic, seed=params.data.synthetic.seed)
         counts = {k: len(v["ids"]) for k, v in manifest["splits"].items()}
         out.write_json(SUMMARY, {"size": [params.preprocess.width, params.preprocess.height], "frames": counts,
                                  "homomorphic_variants": params.augment.homomorphic.variants,

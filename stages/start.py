@@ -15,7 +15,7 @@ from pathlib import Path
 
 from uwdepth.atomic import stage_outputs, to_json
 from uwdepth.checksum import sha256_of
-from uwdepth.config import LossConfig, load_params, resolution_scale, start_augment
+from uwdepth.config import load_params, resolution_scale
 from uwdepth.data.cache import Cache
 from uwdepth.device import claim_compute
 from uwdepth.errors import ConfigError, run_cli
@@ -43,8 +43,7 @@ def main(argv=None):
         raise ConfigError("data: the fixed start trains in air, and this data has no in-air twin")
     compute = claim_compute(params.train.device, params.train.precision, params.hardware.gpu_locks)
     train = compute.applied_to(params.train)
-    loss = LossConfig(alpha=0.15, smoothness=params.pretrain.smoothness, automask=params.loss.automask)
-    augment = start_augment(params.augment)
+    loss, augment = params.start_recipe()
     cfg = params.pretrain
     run = RunConfig.from_config(train, params.model, loss, augment, args.seed, steps=cfg.steps, use_twin=True,
                                 scale=resolution_scale(params.preprocess.reference_width, cache.width),
@@ -52,9 +51,9 @@ def main(argv=None):
     run = dataclasses.replace(run, keep="last", checkpoint_every=cfg.checkpoint_every, validate=True,
                               frame_ids=tuple(cfg.frame_ids))
     workers, threads, gpus = plan_stage(1, params.train.device, params.hardware)
-    summary = train_ablation("start", [run], cache, WORK, Path("data/checkpoints/start"), REPORTS / "curves",
-                             REPORTS / "train.json", extra={"compute": compute.describe()}, workers=workers,
-                             threads=threads, val_metrics=depth_metrics, gpus=gpus)
+    summary = train_ablation("start", [run], cache, WORK, Path("data/checkpoints/start"), live_dir=REPORTS / "curves",
+                             summary_path=REPORTS / "train.json", extra={"compute": compute.describe()},
+                             workers=workers, threads=threads, val_metrics=depth_metrics, gpus=gpus)
     trained = WORK / f"s{args.seed}"
     val = read_val_curves(REPORTS / "curves", [args.seed])[f"s{args.seed}"]
     with stage_outputs() as out:

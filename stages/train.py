@@ -39,8 +39,8 @@ def main(argv=None):
     start = Path("data/models/pretrain")
     seeds = params.train.seeds
     summary = train_ablation(name, runs, cache, Path("data/models") / name, Path("data/checkpoints") / name,
-                             Path("reports/train") / name, Path("reports/train") / f"{name}.json",
-                             {seed: pretrained_init(start, seed) for seed in seeds},
+                             live_dir=Path("reports/train") / name, summary_path=Path("reports/train") / f"{name}.json",
+                             starts={seed: pretrained_init(start, seed) for seed in seeds},
                              extra={"start": {f"s{seed}": describe_start(start, seed) for seed in seeds},
                                     "effective": effective, "compute": compute.describe()},
                              workers=workers, threads=threads, watch_dir=Path("reports/live") / name,

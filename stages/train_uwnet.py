@@ -47,7 +47,7 @@ def main(argv=None):
                        max_depth=cfg.max_depth, pool_size=cfg.pool_size, blocks=cfg.blocks, growth=cfg.growth,
                        head=cfg.head, seed=params.train.seeds[0], checkpoint_every=cfg.checkpoint_every)
         compute = claim_compute(params.train.device, "fp32", params.hardware.gpu_locks)
-        summary = train_uwnet(run, water, rgb, depth, weights, WORK, device=compute.device)
+        summary = train_uwnet(run, water, rgb, depth, weights, checkpoint_dir=WORK, device=compute.device)
         out.write_json(SUMMARY, {"enabled": True, "rgbd": {"source": source, "frames": len(rgb)},
                                  "underwater_frames": len(water), "compute": compute.describe(), **summary})
     print(f"train_uwnet: {run.steps} steps on {len(water)} underwater and {len(rgb)} RGB-D frames, "

@@ -49,7 +49,7 @@ def tiny_cache(tmp_path_factory):
     sources.build_synthetic(SyntheticConfig(scenes=2, frames=10, width=96, height=60), raw, progress=False)
     _, scenes = layout.load_dataset(raw)
     split = layout.split_scenes(scenes, test_frames=2, val_frames=1, train_only=[])
-    cache.build_cache(scenes, split, root / "cache", 64, 32, HomomorphicConfig(variants=2), progress=False)
+    cache.build_cache(scenes, split, root / "cache", 64, 32, homomorphic=HomomorphicConfig(variants=2), progress=False)
     return root
 
 

@@ -10,11 +10,11 @@ import pytest
 
 from uwdepth.evaluation.claims import (
     CLAIMS,
-    Claim,
-    compare,
     NOT_JUDGED,
     NOT_LEARNED,
     NOT_SHOWN,
+    Claim,
+    compare,
     evaluate_claims,
     evaluate_precondition,
     paired_differences,
@@ -182,7 +182,8 @@ def test_the_report_leads_with_claim_zero_and_marks_every_verdict_of_a_run_that_
     metrics = {k: 0.1 for k in report.COLUMNS}
     frame = report.ablation_frame({"baseline": {"mean": metrics, "std": metrics, "seeds": {"0": {}}}},
                                   {"baseline": (LossConfig(alpha=0.15), AugmentConfig())}, None)
-    text = report.ablation_document(frame, 3, claims, [], {}, None, "The rows trained 5 steps.")
+    text = report.ablation_document(frame, 3, claims, [], {}, uwnet_skipped=None,
+                                    steps_text="The rows trained 5 steps.")
     first = text.split("## This run")[0]
     assert "(0) the baseline beats the average-scene map in AbsRel: **fails**" in first
     assert "**Not shown**" in first and "The rows trained 5 steps." in first  # the tie's interval holds 0

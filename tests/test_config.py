@@ -107,6 +107,8 @@ def test_the_dataclass_defaults_are_the_shipped_params():
     ({"train": {"seeds": [0, 0]}}, r"train.seeds must be distinct"),
     ({"ablations": {"-x": {}}}, "is not a valid name"),
     ({"ablations": {"uwnet": {}}}, "a name the pipeline uses for its own outputs"),
+    ({"ablations": {"ulap": {}}}, "a name the pipeline uses for its own outputs"),
+    ({"eval": {"zero_shot": {"nope": "/weights"}}}, "eval.zero_shot.nope is no zero-shot comparison row"),
     ({"uwnet": {"blocks": 7}}, "needs preprocess.width and height to be multiples of 128"),
     ({"data": {"folder": {"every": 0}}}, r"data.folder.every = 0 is out of range \[1, 10000\]"),
     ({"train": {"workers": "many"}}, "train.workers must be an integer or one of 'auto'"),

@@ -340,7 +340,7 @@ def test_footage_with_the_embedded_twin_pretrains_in_air_on_the_benchmarks_scene
     raw.mkdir()
     twin_cfg = SyntheticConfig(scenes=2, frames=5, width=64, height=40)
     sources.build_raw("folder", twin_cfg, FlseaConfig(), FolderConfig(path=str(video), intrinsics=str(tmp_path / "cam.yaml")),
-                      raw, tmp_path / "dl", progress=False, embedded_twin=True)
+                      raw, download_dir=tmp_path / "dl", progress=False, embedded_twin=True)
     _, scenes = layout.load_dataset(raw)
     assert [(s.name, s.air_only) for s in scenes] == [("dive", False), ("in_air_canyon_0", True), ("in_air_canyon_1", True)]
     rendered = next(iter(synthetic.render_scene(sources.synthetic_scene_specs(twin_cfg)[0]))).image_air
@@ -350,7 +350,7 @@ def test_footage_with_the_embedded_twin_pretrains_in_air_on_the_benchmarks_scene
     (tmp_path / "splits").mkdir()
     layout.write_splits(tmp_path / "splits", split)
     assert layout.read_splits(tmp_path / "splits") == split
-    build_cache(scenes, split, tmp_path / "cache", 64, 32, HomomorphicConfig(variants=0), progress=False)
+    build_cache(scenes, split, tmp_path / "cache", 64, 32, homomorphic=HomomorphicConfig(variants=0), progress=False)
     cache = Cache(tmp_path / "cache")
     assert cache.has_in_air() and cache.in_air().ids == split["air"]
     batch = Batcher(cache.in_air(), {i: cache.K(i) for i in range(len(cache.scenes))}, (0, -1, 1),

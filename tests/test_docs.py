@@ -26,8 +26,16 @@ def test_the_readmes_footage_table_is_the_trials_own():
     from uwdepth.tools import footage_trial
 
     trial = json.loads((REPO / "reports" / "footage_trial.json").read_text())
-    table = footage_trial.readme_table(trial["dives"], trial["machine"], trial["commit"])
+    table = footage_trial.readme_table(trial)
     assert table in (REPO / "README.md").read_text()
+
+
+def test_a_rescored_trial_names_the_commit_that_trained_it_and_the_one_that_scored_it():
+    from uwdepth.tools import footage_trial
+
+    assert footage_trial.stamp({"commit": "a1", "scored_at": "a1"}) == "commit `a1`"
+    assert footage_trial.stamp({"commit": "a1"}) == "commit `a1`"
+    assert footage_trial.stamp({"commit": "a1", "scored_at": "b2"}) == "trained at commit `a1`, scored at commit `b2`"
 
 
 def test_the_footage_block_is_replaced_whole(tmp_path):

@@ -1,12 +1,9 @@
 """ImageNet starts from local files written in torchvision's ResNet-18 and HRNet-W18's layouts, and
 the pretrain stage's refusal to pretrain on nothing."""
 
-import importlib.util
-
 import pytest
 import torch
 
-from conftest import REPO
 from uwdepth.config import ModelConfig
 from uwdepth.errors import ConfigError, UwdepthError
 from uwdepth.method.train import RunConfig, _Optimisation
@@ -87,9 +84,8 @@ def test_a_missing_file_is_named(tmp_path):
 
 
 def test_without_a_twin_or_a_start_the_shared_start_names_what_to_download():
-    spec = importlib.util.spec_from_file_location("pretrain_stage", REPO / "stages" / "pretrain.py")
-    stage = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(stage)
+    from uwdepth.method import starts as stage
+
     paper = ModelConfig(encoder="hrnet18", decoder="diffnet", width=1.0)
     with pytest.raises(ConfigError, match=r"set train.init_from to DiffNet's diffnet_640x192 folder \(https://github"):
         stage.imagenet_or_refuse(paper, refuse=True)

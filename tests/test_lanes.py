@@ -142,8 +142,8 @@ def test_a_training_step_through_lanes_matches_the_step_without(two_threads):
 
     def step(lanes):
         torch.set_num_threads(1)  # both sides at one thread per network, so only the split differs
-        out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
-                              torch.Generator().manual_seed(1), lanes=lanes)
+        out = training_losses(nets.depth, nets.pose, batch, loss, model, frame_ids=(0, -1, 1),
+                              noise_generator=torch.Generator().manual_seed(1), lanes=lanes)
         backward_networks(lanes, out["loss"])
         grads = [p.grad.clone() for p in params]
         for p in params:
@@ -157,7 +157,7 @@ def test_a_training_step_through_lanes_matches_the_step_without(two_threads):
     assert lanes_loss == plain_loss
     assert all(torch.allclose(g, e, rtol=1e-5, atol=1e-8) for g, e in zip(split, plain))
     with NetworkLanes(2) as lanes, pytest.raises(ValueError, match="autocast"):
-        training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1), lanes=lanes, autocast=True)
+        training_losses(nets.depth, nets.pose, batch, loss, model, frame_ids=(0, -1, 1), lanes=lanes, autocast=True)
 
 
 def test_lanes_only_where_they_pay(two_threads):

@@ -98,9 +98,7 @@ def test_the_default_steps_are_the_committed_pilots_choice():
     import json
 
     from uwdepth.config import load_params
-    from uwdepth.evaluation.learning_curve import holds_for, steps_note
-
-    from uwdepth.evaluation.learning_curve import choose_steps, read_val_curves, seed_count
+    from uwdepth.evaluation.learning_curve import choose_steps, holds_for, read_val_curves, seed_count, steps_note
 
     params = load_params(REPO / "params.yaml")
     choice = json.loads((REPO / "reports" / "pilot" / "choice.json").read_text())

@@ -614,9 +614,13 @@ def test_published_folders_with_bad_metadata_or_entries_are_one_line(tmp_path):
 
 # ---------------------------------------------------------------- locks
 def test_the_lock_counts_no_bytecode():
-    """Every folder dep in dvc.lock counts exactly the files git tracks there (no __pycache__)."""
+    """Every folder dep in dvc.lock counts exactly the files git tracked there when the lock was
+    recorded (no __pycache__); a later commit may add a file before the next run re-records it."""
     lock = yaml.safe_load((REPO / "dvc.lock").read_text())["stages"]
-    tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True).stdout.split()
+    recorded = subprocess.run(["git", "log", "-1", "--format=%H", "--", "dvc.lock"], cwd=REPO, capture_output=True,
+                              text=True).stdout.strip() or "HEAD"
+    tracked = subprocess.run(["git", "ls-tree", "-r", "--name-only", recorded], cwd=REPO, capture_output=True,
+                             text=True).stdout.split()
     for name, stage in lock.items():
         for dep in stage.get("deps", []):
             if dep["path"].startswith("src/") and "nfiles" in dep:

@@ -92,7 +92,7 @@ def test_paper_configuration_runs_a_step(tiny_cache):
     nets = build_networks(model)
     batcher = Batcher(cache.split("train"), {i: cache.K(i) for i in range(2)}, (0, -1, 1), AugmentConfig())
     loss = LossConfig(automask=True, lvw=LvwConfig(enabled=True), corr=CorrConfig(enabled=True))
-    out = training_losses(nets.depth, nets.pose, batcher.batch(0, 1, 0), loss, model, (0, -1, 1))
+    out = training_losses(nets.depth, nets.pose, batcher.batch(0, 1, 0), loss, model, frame_ids=(0, -1, 1))
     out["loss"].backward()
     assert torch.isfinite(out["loss"])
 
@@ -166,8 +166,9 @@ def test_seeds_side_by_side_equal_seeds_one_after_another(tiny_cache, tmp_path):
     try:
         # the parallel side as on a node of two GPUs: each worker is shown one (fake) device of its own
         for workers, name, gpus in ((1, "sequential", None), (2, "parallel", ["3", "5"])):
-            train_ablation(name, runs, cache, tmp_path / name / "models", tmp_path / name / "ck", tmp_path / name / "live",
-                           tmp_path / name / "summary.json", None, workers=workers, threads=1, gpus=gpus)
+            train_ablation(name, runs, cache, tmp_path / name / "models", tmp_path / name / "ck",
+                           live_dir=tmp_path / name / "live", summary_path=tmp_path / name / "summary.json",
+                           starts=None, workers=workers, threads=1, gpus=gpus)
     finally:
         torch.set_num_threads(2)
     for seed in ("s0", "s1"):

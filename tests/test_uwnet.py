@@ -73,14 +73,16 @@ def _tiny_data(n=6):
 def test_resumed_training_ends_with_the_same_weights(tmp_path):
     run = UwnetRun(steps=4, batch_size=2, blocks=2, growth=4, head=8, pool_size=2, checkpoint_every=2, log_every=1)
     water, rgb, depth = _tiny_data()
-    train_uwnet(run, water, rgb, depth, tmp_path / "straight", tmp_path / "ck_a", progress=False)
+    train_uwnet(run, water, rgb, depth, tmp_path / "straight", checkpoint_dir=tmp_path / "ck_a", progress=False)
 
     def crash(step, terms):
         if step == 3:
             raise KeyboardInterrupt  # killed after the step-2 checkpoint
     with pytest.raises(KeyboardInterrupt):
-        train_uwnet(run, water, rgb, depth, tmp_path / "resumed", tmp_path / "ck_b", log=crash, progress=False)
-    summary = train_uwnet(run, water, rgb, depth, tmp_path / "resumed", tmp_path / "ck_b", progress=False)
+        train_uwnet(run, water, rgb, depth, tmp_path / "resumed", checkpoint_dir=tmp_path / "ck_b", log=crash,
+                    progress=False)
+    summary = train_uwnet(run, water, rgb, depth, tmp_path / "resumed", checkpoint_dir=tmp_path / "ck_b",
+                          progress=False)
     assert summary["resumed_from"] == 2
     a = torch.load(tmp_path / "straight" / "uwnet.pth", weights_only=True)
     b = torch.load(tmp_path / "resumed" / "uwnet.pth", weights_only=True)

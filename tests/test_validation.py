@@ -12,9 +12,9 @@ import torch
 from test_train import _run, _same_weights
 from uwdepth.config import HomomorphicConfig, SyntheticConfig
 from uwdepth.data.cache import Cache
+from uwdepth.errors import ConfigError
 from uwdepth.evaluation.metrics import depth_metrics
 from uwdepth.method.loop import Checkpoint, Schedule, resumable_loop
-from uwdepth.errors import ConfigError
 from uwdepth.method.runs import TrainingLog, describe_start
 from uwdepth.method.train import train
 from uwdepth.models import checkpoint as ckpt
@@ -30,7 +30,7 @@ def val_cache(tmp_path_factory):
     sources.build_synthetic(SyntheticConfig(scenes=2, frames=12, width=96, height=60), root / "raw", progress=False)
     _, scenes = layout.load_dataset(root / "raw")
     split = layout.split_scenes(scenes, test_frames=2, val_frames=3, train_only=[])
-    cache.build_cache(scenes, split, root / "cache", 64, 32, HomomorphicConfig(variants=0), progress=False)
+    cache.build_cache(scenes, split, root / "cache", 64, 32, homomorphic=HomomorphicConfig(variants=0), progress=False)
     return Cache(root / "cache")
 
 
@@ -115,7 +115,7 @@ def footage_cache(tmp_path_factory):
                          root / "raw", progress=False)
     _, scenes = layout.load_dataset(root / "raw")
     split = layout.split_scenes(scenes, test_frames=2, val_frames=3, train_only=[], holdout=0.3)
-    cache.build_cache(scenes, split, root / "cache", 64, 32, HomomorphicConfig(variants=0), progress=False)
+    cache.build_cache(scenes, split, root / "cache", 64, 32, homomorphic=HomomorphicConfig(variants=0), progress=False)
     return Cache(root / "cache")
 
 

@@ -16,8 +16,9 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
+from uwdepth.comparisons import RESERVED_NAMES, zero_shot
 from uwdepth.composition import hand_edit_warning, hand_edits
 from uwdepth.errors import ConfigError
 from uwdepth.textfiles import load_yaml
@@ -39,7 +40,6 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
 ROW_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 # Names the pipeline's own outputs already use beside the ablations' (data/models/<name>, data/eval/<name>).
 MAX_NAME_LENGTH = 64  # names become folder names and stage names
-RESERVED_NAMES = frozenset({"pretrain", "start", "uwnet", "priors"})
 
 
 def _names(*values):
@@ -193,18 +193,28 @@ class PilotConfig:
 
 @dataclass(frozen=True)
 class LvwConfig:
+    TABLE_COLUMN: ClassVar[str] = "LVW"  # Table I's switch column (uwdepth.evaluation.report)
+
     enabled: bool = False
     kernel: int = _bounded(25, 3, 255, odd=True)
     normalize: Literal["image", "batch"] = "image"
     weight_identity: bool = True
     mean_one: bool = False  # a control: each image's weights rescaled to mean 1 (the pattern, not the shrinkage)
 
+    def table_cell(self) -> str:
+        return ("x, mean 1" if self.mean_one else "x") if self.enabled else ""
+
 
 @dataclass(frozen=True)
 class CorrConfig:
+    TABLE_COLUMN: ClassVar[str] = "L_corr"
+
     enabled: bool = False
     weight: float = _bounded(1e-5, 0.0, 1e3)
     reduce: Literal["image", "batch"] = "image"
+
+    def table_cell(self) -> str:
+        return "x" if self.enabled else ""
 
 
 @dataclass(frozen=True)
@@ -224,6 +234,8 @@ def loss_at_resolution(loss: LossConfig, scale: float) -> LossConfig:
 
 @dataclass(frozen=True)
 class HomomorphicConfig:
+    TABLE_COLUMN: ClassVar[str] = "Aug"
+
     enabled: bool = False
     variant: Literal["paper", "authors"] = "paper"
     cutoff_range: list[float] = _listed(0.0, 0.78125)  # fractions of Nyquist: the paper's 250 of 320 bins
@@ -234,18 +246,15 @@ class HomomorphicConfig:
     # (the authors' variant) reads them; the paper's filters each batch as it is built
     variants: int = _bounded(4, 0, 64)
 
+    def table_cell(self) -> str:
+        return "x" if self.enabled else ""
+
 
 @dataclass(frozen=True)
 class AugmentConfig:
     color_jitter: bool = True
     flip: bool = True
     homomorphic: HomomorphicConfig = field(default_factory=HomomorphicConfig)
-
-
-def start_augment(augment: AugmentConfig) -> AugmentConfig:
-    """The starts' augmentation: the rows' flips and colour jitter, no homomorphic filter and no
-    filtered copies (Monodepth2's recipe; a start never reads them)."""
-    return dataclasses.replace(augment, homomorphic=HomomorphicConfig(variants=0))
 
 
 @dataclass(frozen=True)
@@ -291,6 +300,8 @@ class EvalConfig:
     max_depth: float = _bounded(80.0, 1e-3, 1e5)
     bg_scenes: list[str] = _names()
     batch_size: int = _bounded(16, 1, 4096)
+    # A zero-shot comparison row's weights folder by its name (uwdepth.comparisons); null skips the row.
+    zero_shot: dict[str, str | None] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -340,6 +351,14 @@ class Params:
     eval: EvalConfig = field(default_factory=EvalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
+
+    def start_recipe(self) -> tuple[LossConfig, AugmentConfig]:
+        """The starts' loss and augmentation, Monodepth2's recipe: alpha 0.15, pretrain.smoothness,
+        none of the underwater additions (their settings at defaults, so that changing them leaves the
+        starts as they are), the rows' flips and colour jitter, no homomorphic filter and no filtered
+        copies (a start never reads them)."""
+        return (LossConfig(alpha=0.15, smoothness=self.pretrain.smoothness, automask=self.loss.automask),
+                dataclasses.replace(self.augment, homomorphic=HomomorphicConfig(variants=0)))
 
     def ablation(self, name: str) -> tuple[LossConfig, AugmentConfig]:
         """The loss and augmentation settings of one row: the shared sections with its overrides."""
@@ -516,6 +535,11 @@ def _check_cutoffs(augment: AugmentConfig, key: str) -> None:
 
 def _check_consistency(params: Params) -> None:
     _check_cutoffs(params.augment, "augment")
+    known = {c.name for c in zero_shot()}
+    for name in params.eval.zero_shot:
+        if name not in known:
+            raise ConfigError(f"params.yaml: eval.zero_shot.{_shorten(name)} is no zero-shot comparison row "
+                              f"(have: {', '.join(sorted(known)) or 'none'})")
     for name in params.ablations:
         _, augment = params.ablation(name)  # every row's merged sections are validated here, once
         _check_cutoffs(augment, f"ablations.{name}.augment")

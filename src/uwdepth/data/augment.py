@@ -110,7 +110,7 @@ def cutoff_span(variant: str, cutoff_range: tuple[float, float]) -> list[float]:
 
 # ---------------------------------------------------------------- batch augmentation
 def color_jitter(images: torch.Tensor, generator: torch.Generator, p: float = 0.5, brightness: float = 0.2,
-                 contrast: float = 0.2, saturation: float = 0.2, hue: float = 0.1) -> torch.Tensor:
+                 contrast: float = 0.2, *, saturation: float = 0.2, hue: float = 0.1) -> torch.Tensor:
     """Monodepth2's colour augmentation, one draw per sample shared by all its frames.
 
     images: [B,F,3,H,W] in [0,1]. Returns the same shape; samples not drawn (1 - p) pass through.

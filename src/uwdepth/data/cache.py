@@ -50,7 +50,7 @@ def _resize_depth(depth: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def build_cache(scenes: list[layout.Scene], splits: dict[str, list[str]], out_dir: Path, width: int, height: int,
-                homomorphic: HomomorphicConfig, seed: int = 0, progress: bool = True) -> dict:
+                *, homomorphic: HomomorphicConfig, seed: int = 0, progress: bool = True) -> dict:
     """Decode, validate and resize every split frame into out_dir (an empty folder).
 
     Returns the manifest. Frames whose depth map does not match their image are refused.

@@ -334,7 +334,7 @@ class Scene:
 
 
 def scan_scene(name: str, root: Path, intrinsics: Intrinsics, require_depth: bool,
-               twin_root: Path | None = None, every: int = 1, air_only: bool = False, frame_gap: int = 1) -> Scene:
+               twin_root: Path | None = None, *, every: int = 1, air_only: bool = False, frame_gap: int = 1) -> Scene:
     """List and pair a scene folder's frames (<root>/imgs, depth, masks), sorted by stem; keep
     every ``every``-th (the scene's frame step)."""
     image_dir = root / IMAGE_DIR
@@ -435,7 +435,7 @@ def _held_out(frames: int, share: float, reach: int) -> int:
 
 
 def split_scenes(scenes: list[Scene], test_frames: int, val_frames: int, train_only: list[str],
-                 min_train: int = 3, holdout: float = 0.0, max_offset: int = 1) -> dict[str, list[str]]:
+                 min_train: int = 3, *, holdout: float = 0.0, max_offset: int = 1) -> dict[str, list[str]]:
     """The paper's split, per scene: test = the last ``test_frames`` frames, val = the
     ``val_frames`` before them, train = the rest. Scenes in ``train_only`` go wholly to train;
     scenes without depth (footage) too, but for their last ``holdout`` share, which goes to val:

@@ -39,7 +39,7 @@ def measuring_scale(frame_width: int, width: int) -> float:
 
 
 def flow_by_step(frames: list[np.ndarray], width: int, height: int, target_px: float, pairs: int = 8,
-                 max_step: int = MAX_STEP) -> dict[int, float]:
+                 *, max_step: int = MAX_STEP) -> dict[int, float]:
     """Median flow in pixels at width x height between frames `step` apart, step = 1, 2, ...
     until the flow reaches the target, the sequence runs out, or max_step. frames: RGB uint8
     [H,W,3] in temporal order. Returns {step: median flow over up to `pairs` evenly spaced pairs}."""

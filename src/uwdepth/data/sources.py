@@ -317,7 +317,7 @@ def _same_size(where: Path, frame: np.ndarray, shape: tuple | None) -> tuple:
 
 
 def build_raw(source: str, synthetic_cfg: SyntheticConfig, flsea_cfg: FlseaConfig, folder_cfg: FolderConfig,
-              raw_dir: Path, download_dir: Path, progress: bool = True, train_size: tuple[int, int] = (96, 64),
+              raw_dir: Path, *, download_dir: Path, progress: bool = True, train_size: tuple[int, int] = (96, 64),
               target_px: float = 3.0, workers: int = 1, embedded_twin: bool = False) -> dict:
     """Fill the empty folder raw_dir from the chosen source. Returns the motion measured for
     frame steps chosen automatically ({scene: measurement}; empty otherwise). workers: processes

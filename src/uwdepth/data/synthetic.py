@@ -198,7 +198,7 @@ def rotation_from_angles(yaw: float, pitch: float, roll: float) -> np.ndarray:
 
 
 def camera_path(rng: np.random.Generator, canyon: Canyon, frames: int, speed: float, altitude: float | None = None,
-                pitch_deg: float = -14.0) -> np.ndarray:
+                *, pitch_deg: float = -14.0) -> np.ndarray:
     """Smooth camera-to-world poses [frames,4,4] following the canyon at a near-constant altitude
     (drawn from rng unless given), tilted pitch_deg on average."""
     i = np.arange(frames, dtype=np.float64)
@@ -303,7 +303,7 @@ def render_scene(spec: SceneSpec, fps: float = 20.0):
     water = physics.WATER_TYPES[spec.water]
     canyon = build_canyon(rng, spec.frames * spec.speed)
     grad_y, grad_x = np.gradient(canyon.height, canyon.step)
-    poses = camera_path(rng, canyon, spec.frames, spec.speed, spec.altitude, spec.pitch_deg)
+    poses = camera_path(rng, canyon, spec.frames, spec.speed, spec.altitude, pitch_deg=spec.pitch_deg)
     noise_rng = np.random.default_rng(spec.seed + 99991)
 
     K = intrinsics_for(spec.width, spec.height)

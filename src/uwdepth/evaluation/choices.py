@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uwdepth.config import HardwareConfig, LossConfig, Params, TrainConfig, merge_override, start_augment
+from uwdepth.config import HardwareConfig, Params, TrainConfig, merge_override
 from uwdepth.data.cache import Cache
 from uwdepth.evaluation.learning_curve import read_val_curves
 from uwdepth.evaluation.metrics import depth_metrics
@@ -90,7 +90,7 @@ def with_settings(section, settings: dict, group: str):
     return merge_override(section, own, group) if own else section
 
 
-def option_runs(params: Params, settings: dict, phase: str, seeds: list[int], fine_tune_steps: int, scale: float,
+def option_runs(params: Params, settings: dict, phase: str, seeds: list[int], fine_tune_steps: int, *, scale: float,
                 train: TrainConfig) -> list[RunConfig]:
     """The runs of one option, one per seed: in air with Monodepth2's recipe as the pretrain stage
     trains a start, or the baseline row from the fixed start at a constant rate. settings: the
@@ -99,8 +99,7 @@ def option_runs(params: Params, settings: dict, phase: str, seeds: list[int], fi
     train = with_settings(train, settings, "train")
     if phase == "in_air":
         pretrain = with_settings(params.pretrain, settings, "pretrain")
-        loss = LossConfig(alpha=0.15, smoothness=params.pretrain.smoothness, automask=params.loss.automask)
-        augment = start_augment(params.augment)
+        loss, augment = params.start_recipe()
         steps, lr_step, twin, frames = pretrain.steps, pretrain.lr_step, True, tuple(pretrain.frame_ids)
     else:
         loss, augment = params.ablation("baseline")
@@ -113,7 +112,7 @@ def option_runs(params: Params, settings: dict, phase: str, seeds: list[int], fi
 
 
 def run_option(name: str, runs: list[RunConfig], cache: Cache, start: Path | None, device: str,
-               hardware: HardwareConfig, reports: Path, work: Path = Path("data/choices")) -> list[float]:
+               *, hardware: HardwareConfig, reports: Path, work: Path = Path("data/choices")) -> list[float]:
     """Train (or, where an identical option already finished, reuse) one option from start (None: random
     or ImageNet weights), its curves and summary under reports, its weights under work; its last val
     AbsRel per seed."""
@@ -123,8 +122,9 @@ def run_option(name: str, runs: list[RunConfig], cache: Cache, start: Path | Non
     seeds = [r.seed for r in runs]
     if not (reports / "runs" / f"{folder}.json").exists():
         workers, threads, gpus = plan_stage(len(runs), device, hardware)
-        train_ablation(name, runs, cache, work / folder, work.parent / "checkpoints" / work.name / folder, curves,
-                       reports / "runs" / f"{folder}.json", dict.fromkeys(seeds, start),
+        train_ablation(name, runs, cache, work / folder, work.parent / "checkpoints" / work.name / folder,
+                       live_dir=curves,
+                       summary_path=reports / "runs" / f"{folder}.json", starts=dict.fromkeys(seeds, start),
                        extra={"option": name}, workers=workers, threads=threads, val_metrics=depth_metrics, gpus=gpus)
     table = read_val_curves(curves, seeds)
     return [float(table[f"s{s}"].iloc[-1]) for s in seeds]

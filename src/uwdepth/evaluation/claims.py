@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from uwdepth import paper
 from uwdepth.evaluation.power import holm, t_two_sided_p
 
 VERDICTS = ("reproduced", "reproduced, smaller than the paper's", "contradicted", "smaller than the paper's",
@@ -97,22 +98,35 @@ class Claim:
         return None if self.paper is None else (self.paper[1] - self.paper[0]) / self.paper[0]
 
 
-# Table I's values (REFERENCE.md). Background claims use the paper's BGerror change as the effect
-# to compare bg_ratio's relative change with.
+def from_table(key: str, text: str, metric: str, rows: tuple[str, str], direction: int) -> Claim:
+    """A claim whose paper effect is Table I's (uwdepth.paper): the metric's values in its two rows,
+    and for a bg_ratio claim the paper's BGerror, the only background figure it gives."""
+    return Claim(key, text, metric, rows, direction, paper.pair(rows, "bg_error" if metric == "bg_ratio" else metric))
+
+
 CLAIMS = (
-    Claim("a", "alpha 0.1 beats 0.15 in AbsRel", "abs_rel", ("baseline", "alpha"), -1, (0.203, 0.186)),
-    Claim("a", "alpha 0.1 beats 0.15 in RMSE", "rmse", ("baseline", "alpha"), -1, (1.546, 1.295)),
-    Claim("b", "L_corr lowers AbsRel", "abs_rel", ("alpha", "corr"), -1, (0.186, 0.162)),
-    Claim("c", "LVW lowers AbsRel", "abs_rel", ("alpha", "lvw"), -1, (0.186, 0.158)),
-    Claim("c", "LVW raises the background's depth error (bg_ratio)", "bg_ratio", ("alpha", "lvw"), +1,
-          (1.396, 1.795)),
-    Claim("d", "homomorphic augmentation lowers AbsRel", "abs_rel", ("alpha", "aug"), -1, (0.186, 0.180)),
-    Claim("e", "L_corr + LVW lowers the background error against LVW alone (bg_ratio)", "bg_ratio",
-          ("lvw", "corr_lvw"), -1, (1.795, 0.790)),
-    Claim("f", "the full method beats the baseline in AbsRel", "abs_rel", ("baseline", "full"), -1, (0.203, 0.158)),
-    Claim("f", "the full method beats the baseline in RMSE", "rmse", ("baseline", "full"), -1, (1.546, 0.581)),
-    Claim("f", "the full method beats the baseline on the background (bg_ratio)", "bg_ratio", ("baseline", "full"),
-          -1, (1.381, 0.783)),
+    from_table("a", "alpha 0.1 beats 0.15 in AbsRel", "abs_rel", ("baseline", "alpha"), -1),
+    from_table("a", "alpha 0.1 beats 0.15 in RMSE", "rmse", ("baseline", "alpha"), -1),
+    from_table("b", "L_corr lowers AbsRel", "abs_rel", ("alpha", "corr"), -1),
+    from_table("c", "LVW lowers AbsRel", "abs_rel", ("alpha", "lvw"), -1),
+    from_table("c", "LVW raises the background's depth error (bg_ratio)", "bg_ratio", ("alpha", "lvw"), +1),
+    from_table("d", "homomorphic augmentation lowers AbsRel", "abs_rel", ("alpha", "aug"), -1),
+    from_table("e", "L_corr + LVW lowers the background error against LVW alone (bg_ratio)", "bg_ratio",
+               ("lvw", "corr_lvw"), -1),
+    from_table("f", "the full method beats the baseline in AbsRel", "abs_rel", ("baseline", "full"), -1),
+    from_table("f", "the full method beats the baseline in RMSE", "rmse", ("baseline", "full"), -1),
+    from_table("f", "the full method beats the baseline on the background (bg_ratio)", "bg_ratio",
+               ("baseline", "full"), -1),
+)
+
+
+# Beside claim (c), explanatory only: LVW with its weights at mean 1 per image, which keeps the
+# reprojection term's size against smoothness (the paper's LVW effect as the yardstick).
+LVW_CONTROL = (
+    Claim("c, control", "LVW at mean-1 weights lowers AbsRel", "abs_rel", ("alpha", "lvw_control"), -1,
+          paper.pair(("alpha", "lvw"), "abs_rel")),
+    Claim("c, control", "LVW at mean-1 weights raises the background error (bg_ratio)", "bg_ratio",
+          ("alpha", "lvw_control"), +1, paper.pair(("alpha", "lvw"), "bg_error")),
 )
 
 
@@ -274,3 +288,18 @@ def with_holm(claims: list[dict]) -> list[dict]:
         else:
             out.append({**c, "primary": False, "p": p_value(c.get("per_seed"))})
     return out
+
+
+def table_verdicts(tables: dict[str, pd.DataFrame], average: pd.DataFrame) -> tuple[list[dict], list[dict]]:
+    """Every verdict of a run: claim (0) against the average-scene map (when its frames are given),
+    then the claims with Holm over the primaries; and the explanatory checks (LVW_CONTROL), under the
+    same claim (0). tables: each row's per-frame table by name; average: the average-scene map's."""
+    precondition = evaluate_precondition({"average_scene": average, **tables}) if len(average) else []
+    claims = with_holm(with_precondition(evaluate_claims(tables), precondition))
+    checks = with_holm(with_precondition(evaluate_claims(tables, LVW_CONTROL), precondition)[len(precondition):])
+    return claims, checks
+
+
+def verdict_counts(claims: list[dict]) -> dict[str, int]:
+    """How many claims took each verdict, claim (0)'s first."""
+    return {v: sum(c["verdict"] == v for c in claims) for v in (*PRECONDITION_VERDICTS, *VERDICTS)}

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pandas as pd
 import torch
 
+from uwdepth import comparisons
 from uwdepth.data import layout
 from uwdepth.evaluation import priors
 from uwdepth.evaluation.metrics import (
@@ -69,7 +71,7 @@ def load_test_frames(scenes: list[layout.Scene], ids: list[str], bg_scenes: list
 
 @torch.no_grad()
 def predict_disparity(depth_net: torch.nn.Module, frames: np.ndarray, min_depth: float, max_depth: float,
-                      batch_size: int = 16, device: str = "cpu") -> np.ndarray:
+                      batch_size: int = 16, *, device: str = "cpu") -> np.ndarray:
     """Scaled disparity (disp_to_depth's, in [1/max, 1/min]) of uint8 frames [N,h,w,3]. Returns [N,h,w]."""
     depth_net.eval().to(device)
     out = []
@@ -117,7 +119,7 @@ def beyond_layout_correlation(depth: np.ndarray, gt: np.ndarray, layout_map: np.
 
 
 def evaluate_depths(test: list[TestFrame], depths: list[np.ndarray] | None, disps: list[np.ndarray] | None,
-                    min_depth: float, max_depth: float, layout_map: np.ndarray | None = None) -> dict:
+                    min_depth: float, max_depth: float, *, layout_map: np.ndarray | None = None) -> dict:
     """Metrics of predicted depths (any resolution; resized to the ground truth's).
 
     depths: predicted depths, or None to use 1 / disparity resized to the ground truth's size
@@ -153,13 +155,29 @@ def evaluate_priors(test: list[TestFrame], frames: np.ndarray, train_depth_mean:
     """Non-learned rows: ULAP, MIP, UDCP, a constant depth and (when given) the mean
     training depth map ("average scene"). frames: the test frames, uint8 [N,h,w,3]."""
     rgb = [f.astype(np.float32) / 255.0 for f in frames]
-    results = {name: evaluate_depths(test, [fn(x) for x in rgb], None, min_depth, max_depth, train_depth_mean)
+    results = {name: evaluate_depths(test, [fn(x) for x in rgb], None, min_depth, max_depth,
+                                     layout_map=train_depth_mean)
                for name, fn in priors.PRIORS.items()}
     results["constant"] = evaluate_depths(test, [np.ones(f.shape[:2], np.float32) for f in frames], None,
-                                          min_depth, max_depth, train_depth_mean)
+                                          min_depth, max_depth, layout_map=train_depth_mean)
     if train_depth_mean is not None:
         results["average_scene"] = evaluate_depths(test, [train_depth_mean] * len(test), None, min_depth, max_depth,
-                                                   train_depth_mean)
+                                                   layout_map=train_depth_mean)
+    return results
+
+
+def evaluate_zero_shot(test: list[TestFrame], frames: np.ndarray, folders: dict[str, str | None], min_depth: float,
+                       max_depth: float, *, layout_map: np.ndarray | None = None) -> dict[str, dict]:
+    """The zero-shot comparison rows (uwdepth.comparisons.zero_shot) whose weights folder is given in
+    folders (eval.zero_shot), scored as every row: each predictor's disparity [N,H,W] for the test
+    frames (uint8 [N,h,w,3]), median-scaled per frame. Returns {name: evaluate_depths result}."""
+    results = {}
+    for comparison in comparisons.zero_shot():
+        folder = folders.get(comparison.name)
+        if folder:
+            disps = comparisons.predictor(comparison)(frames, Path(folder))
+            results[comparison.name] = evaluate_depths(test, None, list(disps), min_depth, max_depth,
+                                                       layout_map=layout_map)
     return results
 
 
@@ -189,6 +207,14 @@ def map_abs_rel(depth_map: np.ndarray, depth: np.ndarray) -> float:
     scores = [depth_metrics(np.asarray(gt), depth_map)["abs_rel"] for gt in depth]
     finite = [s for s in scores if np.isfinite(s)]
     return float(np.mean(finite)) if finite else float("nan")
+
+
+def average_scene_val_abs_rel(raw: Path, splits: Path, val_depth: np.ndarray) -> float:
+    """The average-scene map's AbsRel on the val split, claim (0)'s yardstick where choices are made:
+    the map of the training frames in raw/ and splits/, scored by :func:`map_abs_rel`.
+    val_depth: [N,H,W] metres, 0 = none."""
+    _, scenes = layout.load_dataset(raw)
+    return map_abs_rel(mean_training_depth(scenes, layout.read_split(splits, "train"), val_depth.shape[1:]), val_depth)
 
 
 def summarize_seeds(per_seed: dict[str, dict]) -> dict:

@@ -19,7 +19,7 @@ import pandas as pd  # noqa: E402
 import torch  # noqa: E402
 
 from uwdepth.atomic import atomic_write_with  # noqa: E402
-from uwdepth.config import HomomorphicConfig, LvwConfig, lvw_kernel_at, resolution_scale  # noqa: E402
+from uwdepth.config import HomomorphicConfig, LvwConfig, Params, lvw_kernel_at, resolution_scale  # noqa: E402
 from uwdepth.data import augment, layout  # noqa: E402
 from uwdepth.data.cache import Cache, SplitCache  # noqa: E402
 from uwdepth.evaluation import frame_gap  # noqa: E402
@@ -46,6 +46,15 @@ class FigureSettings:
     lvw: LvwConfig
     reference_width: int
 
+    @classmethod
+    def from_params(cls, params: Params) -> "FigureSettings":
+        """The figures of a run of params: its first seed, its rows, the report's and the shared loss's settings."""
+        return cls(seed=params.train.seeds[0], rows=tuple(params.ablations),
+                   preview_frames=params.report.preview_frames,
+                   max_frame_gap=params.report.max_frame_gap, bg_scenes=tuple(params.eval.bg_scenes),
+                   homomorphic=params.augment.homomorphic, alpha=params.loss.alpha, lvw=params.loss.lvw,
+                   reference_width=params.preprocess.reference_width)
+
 
 @dataclass(frozen=True)
 class _TestView:
@@ -58,7 +67,7 @@ class _TestView:
 
 
 def make_figures(settings: FigureSettings, evals: dict[str, dict], folder: Path, cache_root: Path = Path("data/cache"),
-                 raw_root: Path = Path("data/raw"), eval_root: Path = Path("data/eval"),
+                 raw_root: Path = Path("data/raw"), *, eval_root: Path = Path("data/eval"),
                  curves_root: Path = Path("reports/train")) -> dict[str, str]:
     """Write every figure into folder; returns {figure name: caption}. evals: evaluated rows by name."""
     cache = Cache(cache_root, verify=False)
@@ -156,7 +165,8 @@ def _frame_gap_and_lvw(scenes: list, settings: FigureSettings, folder: Path, siz
                        f"the true geometry, the normalised local variance over {kernel}x{kernel} windows (the paper's "
                        f"{lvw.kernel}x{lvw.kernel} at {settings.reference_width} px wide, scaled) and the weighted "
                        "error: open water is down-weighted. "
-                       + lvw_shrinkage_text(weight, err, paper_weight, paper_err, kernel, lvw.kernel, paper_size))
+                       + lvw_shrinkage_text(weight, err, paper_weight, paper_err, kernel, paper_kernel=lvw.kernel,
+                                            paper_size=paper_size))
     return captions
 
 
@@ -167,7 +177,7 @@ def _lvw_map(rgb: np.ndarray, kernel: int, normalize: str) -> np.ndarray:
 
 
 def lvw_shrinkage_text(weight: np.ndarray, err: np.ndarray, paper_weight: np.ndarray, paper_err: np.ndarray,
-                       kernel: int, paper_kernel: int, paper_size: tuple[int, int]) -> str:
+                       kernel: int, *, paper_kernel: int, paper_size: tuple[int, int]) -> str:
     """LVW measured on one frame at the training size and at the paper's: the mean weight and how many
     times smaller the weighted reprojection error is than the plain one (the factor by which
     smoothness's share of the loss grows, since smoothness is not weighted)."""

@@ -67,7 +67,7 @@ def t_power(effect: float, sd: float, n: int, alpha: float = 0.05, seed: int = 0
 
 
 def seeds_for_power(effect: float, sd: float, most: int, target: float = 0.8, fewest: int = 3,
-                    alpha: float = 0.05) -> dict:
+                    *, alpha: float = 0.05) -> dict:
     """The rule of the module docstring: {"seeds", "power" at that count, "reached" (the target was
     met within `most`), "needed" (the count that meets it, or None beyond 64)}."""
     needed = next((n for n in range(fewest, 65) if t_power(effect, sd, n, alpha) >= target), None)

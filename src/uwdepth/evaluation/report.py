@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
 import pandas as pd
 
+from uwdepth import comparisons, paper
 from uwdepth.atomic import to_json
 from uwdepth.evaluation.metrics import METRIC_KEYS
 
@@ -15,28 +17,6 @@ LOWER_IS_BETTER = {"abs_rel", "sq_rel", "rmse", "rmse_log", "bg_error", "bg_rati
 HEADERS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "rmse_log": "RMSElog", "a1": "d<1.25",
            "a2": "d<1.25^2", "a3": "d<1.25^3", "scene_r": "scene_r", "bg_error": "BGerror", "bg_ratio": "bg_ratio"}
 HEADLINE = ("abs_rel", "rmse", "scene_r", "bg_error", "bg_ratio")  # what reports/metrics/rows/<row>.json holds
-
-# The paper's Table I (FLSea): AbsRel, SqRel, RMSE, RMSElog, a1, a2, a3, BGerror.
-PAPER_COLUMNS = list(METRIC_KEYS) + ["bg_error"]
-PAPER_TABLE = {
-    "uwnet": (0.527, 1.765, 1.725, 1.961, 0.337, 0.565, 0.699, 3.9247),
-    "baseline": (0.203, 1.955, 1.546, 0.245, 0.768, 0.923, 0.966, 1.381),
-    "alpha": (0.186, 1.828, 1.295, 0.222, 0.793, 0.935, 0.970, 1.396),
-    "corr": (0.162, 0.245, 0.661, 0.209, 0.780, 0.934, 0.974, 1.213),
-    "lvw": (0.158, 0.180, 0.644, 0.218, 0.768, 0.929, 0.963, 1.795),
-    "aug": (0.180, 0.366, 0.775, 0.221, 0.751, 0.924, 0.970, 1.372),
-    "lvw_aug": (0.165, 0.212, 0.700, 0.227, 0.774, 0.920, 0.958, 1.714),
-    "corr_aug": (0.176, 0.399, 0.859, 0.213, 0.771, 0.928, 0.974, 1.098),
-    "corr_lvw": (0.156, 0.146, 0.589, 0.210, 0.775, 0.927, 0.972, 0.790),
-    "full": (0.158, 0.149, 0.581, 0.208, 0.778, 0.924, 0.969, 0.783),
-}
-# Table I's own switches per row (its alpha: 0.15 in the baseline, 0.1 in every other learned row).
-PAPER_SWITCHES = {"baseline": (), "alpha": (), "corr": ("L_corr",), "lvw": ("LVW",), "aug": ("Aug",),
-                  "lvw_aug": ("LVW", "Aug"), "corr_aug": ("L_corr", "Aug"), "corr_lvw": ("L_corr", "LVW"),
-                  "full": ("L_corr", "LVW", "Aug")}
-PRIOR_LABELS = {"ulap": "ULAP prior", "mip": "MIP prior", "udcp": "UDCP prior", "constant": "constant depth",
-                "average_scene": "average scene (mean train GT)"}
-
 
 def _round(x, digits: int = 4):
     return None if x is None or not math.isfinite(x) else round(float(x), digits)
@@ -59,21 +39,29 @@ def metrics_files(evals: dict[str, dict], claims: list[dict]) -> dict[str, dict]
     return files
 
 
-# The switch columns of Table I, read from each row's resolved loss and augment sections.
-SWITCHES = {"L_corr": lambda loss, augment: loss.corr.enabled, "LVW": lambda loss, augment: loss.lvw.enabled,
-            "Aug": lambda loss, augment: augment.homomorphic.enabled}
+def switch_sections(*sections) -> dict[str, object]:
+    """Table I's switch columns of a row, by column: the config sections (at any depth of its resolved
+    loss and augment sections) whose class declares a TABLE_COLUMN, each with its own table_cell()."""
+    found = {}
+    for section in sections:
+        if hasattr(type(section), "TABLE_COLUMN"):
+            found[type(section).TABLE_COLUMN] = section
+        if dataclasses.is_dataclass(section):
+            found.update(switch_sections(*(getattr(section, f.name) for f in dataclasses.fields(section))))
+    return found
+
+
+SWITCHES = paper.SWITCH_COLUMNS  # the columns the config classes declare (a test checks they are these)
 
 
 def row_switches(settings: tuple | None) -> dict:
-    """Table I's switch cells ("x" or "") and alpha of one row; settings: its (LossConfig,
-    AugmentConfig), or None for a row the ablations do not define (priors, UW-Net)."""
+    """Table I's switch cells ("x", "" or a control's note) and alpha of one row; settings: its
+    (LossConfig, AugmentConfig), or None for a row the ablations do not define (priors, UW-Net)."""
     if settings is None:
         return {**{name: "" for name in SWITCHES}, "alpha": float("nan")}
     loss, augment = settings
-    cells = {name: "x" if on(loss, augment) else "" for name, on in SWITCHES.items()}
-    if loss.lvw.enabled and loss.lvw.mean_one:
-        cells["LVW"] = "x, mean 1"  # the control row
-    return {**cells, "alpha": loss.alpha}
+    sections = switch_sections(loss, augment)
+    return {**{name: sections[name].table_cell() for name in SWITCHES}, "alpha": loss.alpha}
 
 
 def write_metrics(folder: Path, files: dict[str, dict]) -> None:
@@ -86,11 +74,13 @@ def write_metrics(folder: Path, files: dict[str, dict]) -> None:
 def ablation_frame(evals: dict[str, dict], rows: dict[str, tuple], priors: dict | None) -> pd.DataFrame:
     """Table I's layout: switches, the seven metrics, BGerror and bg_ratio (mean and std over
     seeds), the change of the mean against the baseline in percent, and the paper's numbers.
-    evals: evaluated rows by name (the ablations, and "uwnet" when it was trained); rows: each
-    ablation's resolved (LossConfig, AugmentConfig)."""
+    evals: evaluated rows by name (the ablations, and each comparison row scored over seeds, such as
+    "start" and "uwnet", that has a report: uwdepth.comparisons); rows: each ablation's resolved
+    (LossConfig, AugmentConfig); priors: the prediction rows by name (reports/eval/priors.json's rows)."""
     table = []
     base = evals.get("baseline", {}).get("mean")
-    names = [*(["start"] if "start" in evals else []), *rows, *(["uwnet"] if "uwnet" in evals else [])]
+    seeded = [c for c in comparisons.COMPARISONS if c.kind == comparisons.SEEDS and c.name in evals]
+    names = [*(c.name for c in seeded if c.before), *rows, *(c.name for c in seeded if not c.before)]
     for name in names:
         result = evals.get(name)
         if not result or "mean" not in result:
@@ -100,12 +90,14 @@ def ablation_frame(evals: dict[str, dict], rows: dict[str, tuple], priors: dict 
             entry[k] = result["mean"][k]
             entry[f"{k}_std"] = result["std"][k] if entry["seeds"] > 1 else float("nan")
             entry[f"{k}_vs_base_%"] = _change(result["mean"][k], base[k]) if base else float("nan")
-        if name in PAPER_TABLE:
-            for k, value in zip(PAPER_COLUMNS, PAPER_TABLE[name]):
+        table_row = comparisons.BY_NAME[name].paper_row if name in comparisons.BY_NAME else name
+        if table_row in paper.TABLE:
+            for k, value in zip(paper.COLUMNS, paper.TABLE[table_row]):
                 entry[f"paper_{k}"] = value
         table.append(entry)
     for name, result in (priors or {}).items():
-        entry = {"method": PRIOR_LABELS.get(name, name), **row_switches(None), "seeds": 0}
+        entry = {"method": comparisons.BY_NAME[name].label if name in comparisons.BY_NAME else name,
+                 **row_switches(None), "seeds": 0}
         for k in COLUMNS:
             entry[k] = result["overall"][k]
         table.append(entry)
@@ -125,7 +117,7 @@ def _fmt(x, digits=3) -> str:
 def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
     """This run's table (mean +- std over seeds, the best self-supervised mean per column in bold) and
     the paper's. UW-Net's BGerror is on its own scale (1 / depth in metres), so it takes no part."""
-    learned = frame[frame["method"].isin(PAPER_TABLE) & (frame["method"] != "uwnet")]
+    learned = frame[frame["method"].isin(paper.SWITCHES)]  # the rows trained with the method
     best = {}
     for k in COLUMNS:
         values = learned[k].astype(float)
@@ -157,16 +149,17 @@ def ablation_markdown(frame: pd.DataFrame, n_seeds: int) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## The paper (FLSea, Table I)", "",
               "Change against the paper's own baseline in percent.", "",
-              switch_head + " | ".join(HEADERS[k] for k in PAPER_COLUMNS) + " |",
-              "|" + "---|" * (2 + len(SWITCHES) + len(PAPER_COLUMNS))]
-    for name, values in PAPER_TABLE.items():
-        on = PAPER_SWITCHES.get(name, ())
-        cells = [name, *("x" if key in on else "" for key in SWITCHES),
-                 _fmt(0.15 if name == "baseline" else 0.1 if name in PAPER_SWITCHES else float("nan"), 2)]
-        for k, value in zip(PAPER_COLUMNS, values):
+              switch_head + " | ".join(HEADERS[k] for k in paper.COLUMNS) + " |",
+              "|" + "---|" * (2 + len(SWITCHES) + len(paper.COLUMNS))]
+    for name, values in paper.TABLE.items():
+        on = paper.SWITCHES.get(name, ())
+        alpha = paper.alpha(name)
+        cells = [name, *("x" if key in on else "" for key in SWITCHES), _fmt(float("nan") if alpha is None else alpha,
+                                                                             2)]
+        for k, value in zip(paper.COLUMNS, values):
             text = _fmt(value)
             if name not in ("baseline", "uwnet"):
-                text += f" ({_change(value, PAPER_TABLE['baseline'][PAPER_COLUMNS.index(k)]):+.0f}%)"
+                text += f" ({_change(value, paper.value('baseline', k)):+.0f}%)"
             cells.append(text)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -214,8 +207,8 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
                  f"{c['delta_mean']:+.4f}" + (f" ({100 * c['delta_relative']:+.1f} %)" if c.get("delta_relative") else ""))
         scenes = ", ".join(f"{_signed(v, 3)}" for v in c.get("per_scene", {}).values())
         verdict = f"**{c['verdict']}**"
-        if c.get("verdict_holm") not in (None, c["verdict"]):
-            verdict += f"; *{c['verdict_holm']}*"
+        if c.get("verdict_holm") not in (None, c["verdict"]):  # a primary reads as Holm leaves it
+            verdict = f"**{c['verdict_holm']}** (before Holm: {c['verdict']})"
         verdict += f" ({c['caveat']})" if c.get("caveat") else ""
         p = _p_cell(c)
         lines.append(f"| {c['claim']} | {c['rows'][1]} vs {c['rows'][0]} | {paper} | {delta} | {interval} | "
@@ -223,10 +216,13 @@ def claims_markdown(claims: list[dict], checks: list[dict] = ()) -> str:
     return "\n".join(lines) + "\n"
 
 
-def smoothness_markdown(shares: dict[str, float], lvw_rows: set[str], controls: set[str] = frozenset()) -> str:
+def smoothness_markdown(shares: dict[str, float], rows: dict[str, tuple]) -> str:
     """Smoothness's share of each row's training loss, and how much larger it is in the LVW rows
-    (whose reprojection term is weighted while smoothness is not) than in the others; controls:
-    rows left out of both sides of that ratio."""
+    (whose reprojection term is weighted while smoothness is not) than in the others; rows: each
+    row's resolved (LossConfig, AugmentConfig). The LVW rows at mean-1 weights (controls) are left
+    out of both sides of that ratio."""
+    lvw_rows = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and not loss.lvw.mean_one}
+    controls = {name for name, (loss, _) in rows.items() if loss.lvw.enabled and loss.lvw.mean_one}
     if not shares:
         return ""
     lines = ["", "## Smoothness's share of the training loss", "",
@@ -265,7 +261,7 @@ def precondition_markdown(claims: list[dict]) -> str:
 
 
 def ablation_document(frame: pd.DataFrame, n_seeds: int, claims: list[dict], checks: list[dict],
-                      captions: dict[str, str], uwnet_skipped: str | None, steps_text: str = "") -> str:
+                      captions: dict[str, str], *, uwnet_skipped: str | None, steps_text: str = "") -> str:
     """reports/ablation.md: claim (0) first, how the steps were chosen, both tables, the claims and
     every figure with its caption. uwnet_skipped: why the UW-Net row was not trained (None when it was)."""
     note = ("" if uwnet_skipped is None else f"The UW-Net row was not trained in this run ({uwnet_skipped}; "
@@ -299,6 +295,13 @@ def label_free_check(run: dict) -> dict | None:
     return {"start": sum(start) / len(start), "model": sum(model) / len(model),
             "difference": sum(difference) / len(difference), "ci_low": low, "ci_high": high, "blocks": len(start),
             "beat_start": high < 0, "published_start": published_start}
+
+
+def without_test_markdown(summaries: dict[str, dict], holdout: float) -> str:
+    """The report of data without a ground-truth test split (own footage): the label-free lines of
+    :func:`label_free_markdown`, then that evaluation was skipped."""
+    checked = label_free_markdown(summaries, holdout)
+    return (checked + "\n" if checked else "") + "No ground-truth test split: evaluation skipped.\n"
 
 
 def label_free_markdown(summaries: dict[str, dict], holdout: float) -> str:
@@ -388,7 +391,7 @@ def registered_markdown(claims: list[dict]) -> str:
 
 
 def results_markdown(run: dict, claims: list[dict], checks: list[dict], frame: pd.DataFrame, n_seeds: int,
-                     steps_text: str, times: list[dict]) -> str:
+                     *, steps_text: str, times: list[dict]) -> str:
     """reports/results.md: every number of this run's results in one generated file, with the run's
     identity (commit, machine, data) first, so that a reader's own run shows where it differs."""
     gpu = f", GPU {run['gpu']}" if run.get("gpu") else ""

@@ -101,7 +101,7 @@ def rgbd_batch(rgb: np.ndarray, depth: np.ndarray, max_depth: float) -> torch.Te
 
 
 def training_step(nets: UWNet, water: torch.Tensor, rgbd: torch.Tensor, cycle_weight: float,
-                  histories: tuple[ImageHistory, ImageHistory], rng: np.random.Generator,
+                  histories: tuple[ImageHistory, ImageHistory], *, rng: np.random.Generator,
                   optimizers: tuple[torch.optim.Optimizer, torch.optim.Optimizer]) -> dict[str, float]:
     """One update of the generators, then of the discriminators. water: [B,3,H,W]; rgbd: [B,4,H,W]."""
     gen_opt, disc_opt = optimizers
@@ -135,7 +135,7 @@ def _fingerprint(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nd
 
 
 def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.ndarray, out_dir: Path,
-                checkpoint_dir: Path, log: Callable[[int, dict], None] | None = None,
+                *, checkpoint_dir: Path, log: Callable[[int, dict], None] | None = None,
                 on_start: Callable[[int], None] | None = None, progress: bool = True,
                 device: torch.device = torch.device("cpu")) -> dict:
     """Train UW-Net on ``device`` on unpaired underwater frames water [N,H,W,3] uint8 and an RGB-D set
@@ -161,8 +161,8 @@ def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nda
         water_t = to_unit(water[w][:, :, ::-1] if flip[0] else water[w])
         rgbd_t = rgbd_batch(rgb[r][:, :, ::-1] if flip[1] else rgb[r], depth[r][:, :, ::-1] if flip[1] else depth[r],
                             run.max_depth)
-        terms = training_step(nets, water_t.to(device), rgbd_t.to(device), run.cycle_weight, histories, rng,
-                              optimizers)
+        terms = training_step(nets, water_t.to(device), rgbd_t.to(device), run.cycle_weight, histories, rng=rng,
+                              optimizers=optimizers)
         checkpoint.guard(step, all(math.isfinite(v) for v in terms.values()), "UW-Net loss", terms)
         return terms
 
@@ -178,7 +178,8 @@ def train_uwnet(run: UwnetRun, water: np.ndarray, rgb: np.ndarray, depth: np.nda
             history.images = [image.to(device) for image in saved]
 
     schedule = Schedule(run.steps, run.checkpoint_every, run.log_every, run.batch_size, desc="uwnet")
-    summary = resumable_loop(step_fn, schedule, checkpoint, snapshot, restore, log, on_start, progress)
+    summary = resumable_loop(step_fn, schedule, checkpoint, snapshot, restore, log=log, on_start=on_start,
+                             progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     nets.cpu()
     torch.save({"to_rgbd": nets.to_rgbd.state_dict(), "to_water": nets.to_water.state_dict()}, out_dir / WEIGHTS_FILE)

@@ -31,7 +31,7 @@ def backproject(depth: torch.Tensor, inv_K: torch.Tensor) -> torch.Tensor:
 
 
 def project(points: torch.Tensor, K: torch.Tensor, T: torch.Tensor, height: int, width: int,
-            eps: float = 1e-7) -> torch.Tensor:
+            *, eps: float = 1e-7) -> torch.Tensor:
     """Move camera points by T, project with K, return a sampling grid in [-1, 1].
 
     points: [B,3,N] with N = H*W; K: [B,3,3] or [B,4,4]; T: [B,4,4] target-to-source.

@@ -62,7 +62,7 @@ class Schedule:
 
 def resumable_loop(step_fn: Callable[[int], dict], schedule: Schedule, checkpoint: Checkpoint,
                    snapshot: Callable[[], dict], restore: Callable[[dict], None],
-                   log: Callable[[int, dict], None] | None = None, on_start: Callable[[int], None] | None = None,
+                   *, log: Callable[[int, dict], None] | None = None, on_start: Callable[[int], None] | None = None,
                    progress: bool = True, validate: Callable[[int], dict] | None = None) -> dict:
     """Run step_fn from the checkpoint's step (or 0) to schedule.steps.
 

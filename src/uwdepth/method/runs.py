@@ -27,8 +27,8 @@ import torch
 
 from uwdepth.atomic import atomic_write_text
 from uwdepth.checksum import sha256_of
-from uwdepth.data.cache import Cache
 from uwdepth.config import HardwareConfig
+from uwdepth.data.cache import Cache
 from uwdepth.device import select_device
 from uwdepth.errors import ConfigError, UwdepthError
 from uwdepth.gpus import visible_gpus
@@ -137,7 +137,7 @@ def truncate_curves(folder: Path, step: int) -> None:
 
 
 def train_logged(run: RunConfig, cache: Cache, weights_dir: Path, work_dir: Path, curves_dir: Path,
-                 init_from: Path | None, progress: bool = True, watch: Path | None = None,
+                 *, init_from: Path | None, progress: bool = True, watch: Path | None = None,
                  val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None) -> dict:
     """One run: train with checkpoints and curves in work_dir (mirrored to watch while it trains),
     then copy the curves to curves_dir. val_metrics: Eigen's errors for the validation pass."""
@@ -153,7 +153,7 @@ def train_logged(run: RunConfig, cache: Cache, weights_dir: Path, work_dir: Path
 
 
 def plan_workers(runs: int, workers: int | str = "auto", threads: int | None = None, cuda: bool = False,
-                 cores: int | None = None, gpus: int | None = None, ranks: int = 1) -> tuple[int, int]:
+                 cores: int | None = None, *, gpus: int | None = None, ranks: int = 1) -> tuple[int, int]:
     """(workers, threads per worker) for training `runs` runs. On GPUs at most one run per visible GPU
     (gpus: how many; default: visible_gpus()), "auto" as many as there are. On CPU, "auto" trains all
     runs at once with the cores shared out: small networks use one core each better than two cores
@@ -194,8 +194,8 @@ def plan_stage(runs: int, device: str, hardware: HardwareConfig, workers: int | 
 def _train_job(job: tuple) -> dict:
     """One run in a worker process (threads and GPU are set by the pool's initializer)."""
     run, cache_root, weights_dir, work_dir, curves_dir, init_from, progress, watch, val_metrics = job
-    summary = train_logged(run, Cache(cache_root, verify=False), weights_dir, work_dir, curves_dir, init_from, progress,
-                           watch, val_metrics)
+    summary = train_logged(run, Cache(cache_root, verify=False), weights_dir, work_dir, curves_dir,
+                           init_from=init_from, progress=progress, watch=watch, val_metrics=val_metrics)
     return {**summary, "gpu": _worker_gpu} if _worker_gpu is not None else summary
 
 
@@ -262,7 +262,7 @@ def train_side_by_side(jobs: list[tuple], workers: int = 1, threads: int | None 
 
 
 def train_ablation(name: str, runs: list[RunConfig], cache: Cache, models_dir: Path, checkpoints_dir: Path,
-                   live_dir: Path, summary_path: Path, starts: dict[int, Path | None] | None = None,
+                   *, live_dir: Path, summary_path: Path, starts: dict[int, Path | None] | None = None,
                    extra: dict | None = None, workers: int = 1, threads: int | None = None,
                    watch_dir: Path | None = None,
                    val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None,

@@ -70,7 +70,7 @@ class RunConfig:
 
     @classmethod
     def from_config(cls, train: TrainConfig, model: ModelConfig, loss: LossConfig, augment: AugmentConfig, seed: int,
-                    steps: int | None = None, use_twin: bool = False, scale: float = 1.0,
+                    *, steps: int | None = None, use_twin: bool = False, scale: float = 1.0,
                     lr_step: int | None = None) -> "RunConfig":
         """Assemble a run from the validated sections. scale: training width / the reference width the
         paper's pixel parameters refer to, applied here and only here; steps, lr_step: a phase's own
@@ -102,7 +102,7 @@ class Batcher:
     """
 
     def __init__(self, split: SplitCache, Ks: dict[int, np.ndarray], frame_ids: tuple[int, ...],
-                 augment: AugmentConfig, in_air: bool = False, gaps: dict[str, int] | None = None) -> None:
+                 augment: AugmentConfig, in_air: bool = False, *, gaps: dict[str, int] | None = None) -> None:
         self.split = split
         self.images = split.frames
         self.samples = np.asarray(training_targets(split.ids, list(frame_ids[1:]), gaps), dtype=np.int64)
@@ -207,7 +207,7 @@ def predict_poses(pose_net: torch.nn.Module, inputs: torch.Tensor, frame_ids: tu
 
 
 def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, loss: LossConfig,
-                    model: ModelConfig, frame_ids: tuple[int, ...], noise_generator: torch.Generator | None = None,
+                    model: ModelConfig, *, frame_ids: tuple[int, ...], noise_generator: torch.Generator | None = None,
                     autocast: bool | torch.dtype | None = False, loss_fn: Callable[..., dict] = self_supervised_loss,
                     lanes: NetworkLanes | None = None) -> dict[str, torch.Tensor]:
     """One self-supervised step's loss terms for a batch (see :class:`Batcher`).
@@ -244,7 +244,7 @@ def training_losses(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch
     noise = None
     if loss.automask:
         noise = torch.randn((n_src, B, 1, H, W), generator=noise_generator).to(targets.device) * 1e-5
-    return loss_fn(warped, sources, targets[:, 0], disps, depth[:B], batch["prior"], config=loss, noise=noise)
+    return loss_fn(warped, sources, targets[:, 0], disps, depth[:B], prior=batch["prior"], config=loss, noise=noise)
 
 
 # ---------------------------------------------------------------- the loop
@@ -281,7 +281,7 @@ def _distributed(device: torch.device) -> tuple[torch.device, int, int]:
 
 
 def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, init_from: Path | None = None,
-          log: Callable[[int, dict, DepthNet], None] | None = None, progress: bool = True,
+          *, log: Callable[[int, dict, DepthNet], None] | None = None, progress: bool = True,
           networks: "Networks | None" = None, on_start: Callable[[int], None] | None = None,
           val_metrics: Callable[[np.ndarray, np.ndarray], dict] | None = None) -> dict:
     """Train depth and pose networks; write published-format weights to out_dir.
@@ -298,34 +298,20 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     device, rank, world = _distributed(select_device(run.device))
     precision = resolve_precision(run.precision, device)
     make_deterministic(device, precision)
-    opt = _Optimisation.build(run, device, world, init_from, networks, precision)
-    nets, params = opt.nets, opt.params
-    batcher = Batcher(cache.in_air() if run.use_twin else cache.split("train"),
-                      {i: cache.K(i) for i in range(len(cache.scenes))}, run.frame_ids, run.augment, in_air=run.use_twin,
-                      gaps=cache.frame_gaps())
-    gaps = cache.frame_gaps()  # the same frames at another gap are other training data
-    fingerprint = run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True) + _code_fingerprint()
-                                  + (json.dumps(gaps, sort_keys=True) if gaps else "")
-                                  + (_folder_fingerprint(init_from) if init_from is not None else "")
-                                  + (f"ranks{world}" if world > 1 else ""))  # rank-split batches: another run
-    checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, fingerprint, writes=rank == 0)
+    opt = _Optimisation.build(run, device, world, init_from, networks, precision=precision)
+    nets = opt.nets
+    Ks = {i: cache.K(i) for i in range(len(cache.scenes))}
+    batcher = Batcher(cache.in_air() if run.use_twin else cache.split("train"), Ks, run.frame_ids, run.augment,
+                      in_air=run.use_twin, gaps=cache.frame_gaps())
+    checkpoint = Checkpoint(checkpoint_dir / ckpt.STATE_FILE, _run_fingerprint(run, cache, init_from, world),
+                            writes=rank == 0)
     autocast = AUTOCAST[precision]
     per_rank = max(1, run.batch_size // world)
     main = rank == 0
     kept = KeptWeights(run.keep)
-    validate = None
-    if run.validate and cache.has("val") and main:
-        val_split = cache.split("val")
-        val = val_set(val_split, {i: cache.K(i) for i in range(len(cache.scenes))}, run, device,
-                      gaps=cache.frame_gaps(), blocks=5 if val_split.depth is None else None)
-
-        def validate(step: int) -> dict:
-            scores = validation_pass(nets.depth, nets.pose, val, partial(_val_loss, run=run, autocast=autocast),
-                                     partial(_to_depth, model=run.model), val_metrics,
-                                     partial(_label_free_error, run=run, autocast=autocast))
-            kept.offer(step, scores, nets.depth, nets.pose)
-            return scores
-
+    val = _val_split_set(run, cache, device) if main else None
+    validate = None if val is None else partial(_validate, nets=nets, val=val, run=run, autocast=autocast,
+                                                val_metrics=val_metrics, kept=kept)
     start_scores: dict = {}
 
     def starting(step: int) -> None:
@@ -345,58 +331,93 @@ def train(run: RunConfig, cache: Cache, out_dir: Path, checkpoint_dir: Path, ini
     def step_fn(step: int, lanes: NetworkLanes | None) -> dict:
         batch = batches.get(step)
         noise = torch.Generator().manual_seed(hash((run.seed, step)) & 0x7FFFFFFF)
-        out = training_losses(opt.depth_model, opt.pose_model, batch, run.loss, run.model, run.frame_ids, noise,
-                              autocast, lanes=lanes)
+        out = training_losses(opt.depth_model, opt.pose_model, batch, run.loss, run.model, frame_ids=run.frame_ids,
+                              noise_generator=noise,
+                              autocast=autocast, lanes=lanes)
         checkpoint.guard(step, _all_ranks_finite(out["loss"], world), "loss", out)
         opt.optimizer.zero_grad(set_to_none=True)
         backward_networks(lanes, opt.scaler.scale(out["loss"]))
-        opt.scaler.unscale_(opt.optimizer)
-        grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
-        if not opt.scaler.is_enabled():  # fp16's scaler skips a step whose gradients overflowed, and rescales
-            checkpoint.guard(step, bool(torch.isfinite(grad_norm)), "gradients", out)
-        if opt.scaler.is_enabled():
-            scale = opt.scaler.get_scale()
-            opt.scaler.step(opt.optimizer)
-            opt.scaler.update()
-            if opt.scaler.get_scale() >= scale:  # a step the scaler skipped (overflow) leaves the rate as it was
-                opt.scheduler.step()
-            # gradients that overflow even unscaled are not an fp16 overflow but non-finite: stop, as fp32 does
-            checkpoint.guard(step, opt.scaler.get_scale() >= MIN_LOSS_SCALE, "gradients at every fp16 loss scale", out)
-        else:
-            opt.optimizer.step()
-            opt.scheduler.step()
+        opt.step(step, checkpoint, out)
         return {k: v.detach() for k, v in out.items()}
 
     def log_step(step: int, metrics: dict) -> None:
         log(step, {**metrics, "lr": opt.optimizer.param_groups[0]["lr"]}, nets.depth)
 
-    def snapshot() -> dict:
-        return {**opt.snapshot(), **kept.state(), "start_val": start_scores}
-
-    def restore(state: dict) -> None:
-        opt.restore(state)
-        kept.restore(state)
-        start_scores.update(state.get("start_val") or {})
-
+    state = _Resumable(opt, kept, start_scores)
     with lanes_for(device, run.model, world) as lanes, batches:  # the networks side by side where that pays
         schedule = Schedule(run.steps, run.checkpoint_every, run.log_every, per_rank * world)
-        summary = resumable_loop(partial(step_fn, lanes=lanes), schedule,
-                                 checkpoint, snapshot, restore, log_step if log is not None and main else None,
-                                 starting if main else None, progress=progress and main, validate=validate)
+        summary = resumable_loop(partial(step_fn, lanes=lanes), schedule, checkpoint, state.snapshot, state.restore,
+                                 log=log_step if log is not None and main else None,
+                                 on_start=starting if main else None,
+                                 progress=progress and main, validate=validate)
     if main:
-        summary["kept"] = kept.apply(nets.depth, nets.pose, run.steps)
-        if start_scores:
-            summary["start_val"] = rounded(start_scores)
-        # The first scene's camera at training resolution: what predict falls back on.
-        info = model_info(run.model, cache.height, cache.width, cache.manifest["intrinsics"][cache.scenes[0]])
-        ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
+        _publish(run, cache, nets, kept, summary, start_scores=start_scores, out_dir=out_dir)
     if world > 1:
         dist.barrier()  # the weights are written before any rank goes on (a next phase starts from them)
     return {**summary, "world_size": world, "device": str(device), "precision": precision}
 
 
+@dataclass
+class _Resumable:
+    """What a checkpoint holds beside the step: the networks and their optimizer, keep: best's
+    candidate, and the start's val scores."""
+
+    opt: "_Optimisation"
+    kept: KeptWeights
+    start_scores: dict
+
+    def snapshot(self) -> dict:
+        return {**self.opt.snapshot(), **self.kept.state(), "start_val": self.start_scores}
+
+    def restore(self, state: dict) -> None:
+        self.opt.restore(state)
+        self.kept.restore(state)
+        self.start_scores.update(state.get("start_val") or {})
+
+
+def _run_fingerprint(run: RunConfig, cache: Cache, init_from: Path | None, world: int) -> str:
+    """What a checkpoint must have been written for to be resumed: the run, the data, the code, the
+    start and the number of ranks."""
+    gaps = cache.frame_gaps()  # the same frames at another gap are other training data
+    return run.fingerprint(json.dumps(cache.manifest["files"], sort_keys=True) + _code_fingerprint()
+                           + (json.dumps(gaps, sort_keys=True) if gaps else "")
+                           + (_folder_fingerprint(init_from) if init_from is not None else "")
+                           + (f"ranks{world}" if world > 1 else ""))  # rank-split batches: another run
+
+
+def _val_split_set(run: RunConfig, cache: Cache, device: torch.device) -> ValSet | None:
+    """The val split as validation reads it, or None where the run does not validate or has no val split.
+    Without ground truth, its loss batches are at least five blocks (the label-free interval's)."""
+    if not (run.validate and cache.has("val")):
+        return None
+    split = cache.split("val")
+    return val_set(split, {i: cache.K(i) for i in range(len(cache.scenes))}, run, device,
+                   gaps=cache.frame_gaps(), blocks=5 if split.depth is None else None)
+
+
+def _validate(step: int, *, nets: Networks, val: ValSet, run: RunConfig, autocast, val_metrics,
+              kept: KeptWeights) -> dict:
+    """One validation pass at step; its scores are offered to keep: best."""
+    scores = validation_pass(nets.depth, nets.pose, val, partial(_val_loss, run=run, autocast=autocast),
+                             partial(_to_depth, model=run.model), metrics=val_metrics,
+                             label_free=partial(_label_free_error, run=run, autocast=autocast))
+    kept.offer(step, scores, nets.depth, nets.pose)
+    return scores
+
+
+def _publish(run: RunConfig, cache: Cache, nets: Networks, kept: KeptWeights, summary: dict, *, start_scores: dict,
+             out_dir: Path) -> None:
+    """Write the kept weights to out_dir in the published format, and note them in summary."""
+    summary["kept"] = kept.apply(nets.depth, nets.pose, run.steps)
+    if start_scores:
+        summary["start_val"] = rounded(start_scores)
+    # The first scene's camera at training resolution: what predict falls back on.
+    info = model_info(run.model, cache.height, cache.width, cache.manifest["intrinsics"][cache.scenes[0]])
+    ckpt.save_weights(out_dir, nets.depth.cpu(), nets.pose.cpu(), info)
+
+
 def val_set(split: SplitCache, Ks: dict[int, np.ndarray], run: RunConfig, device: torch.device,
-            batch_size: int = 16, gaps: dict[str, int] | None = None, blocks: int | None = None) -> ValSet:
+            batch_size: int = 16, *, gaps: dict[str, int] | None = None, blocks: int | None = None) -> ValSet:
     """The val split as a validation pass reads it: every target with its neighbours in loss batches
     of consecutive targets (``blocks``: at least that many batches where there are that many targets,
     the blocks an interval is taken over), un-augmented (no flip, jitter or filter: the pass draws
@@ -418,7 +439,8 @@ def val_set(split: SplitCache, Ks: dict[int, np.ndarray], run: RunConfig, device
 def _val_loss(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, run: RunConfig,
               autocast: bool) -> torch.Tensor:
     noise = torch.Generator().manual_seed(0)  # automasking's tie-break, the same every pass
-    return training_losses(depth_net, pose_net, batch, run.loss, run.model, run.frame_ids, noise, autocast)["loss"]
+    return training_losses(depth_net, pose_net, batch, run.loss, run.model, frame_ids=run.frame_ids,
+                           noise_generator=noise, autocast=autocast)["loss"]
 
 
 # The label-free score, the same for every row and the start: Monodepth2's photometric error
@@ -429,8 +451,9 @@ LABEL_FREE_LOSS = LossConfig(alpha=0.15, smoothness=0.0)
 def _label_free_error(depth_net: torch.nn.Module, pose_net: torch.nn.Module, batch: dict, run: RunConfig,
                       autocast: bool) -> torch.Tensor:
     noise = torch.Generator().manual_seed(0)
-    return training_losses(depth_net, pose_net, batch, LABEL_FREE_LOSS, run.model, run.frame_ids, noise,
-                           autocast)["loss"]
+    return training_losses(depth_net, pose_net, batch, LABEL_FREE_LOSS, run.model, frame_ids=run.frame_ids,
+                           noise_generator=noise,
+                           autocast=autocast)["loss"]
 
 
 def _to_depth(disp: torch.Tensor, model: ModelConfig) -> torch.Tensor:
@@ -451,7 +474,7 @@ class _Optimisation:
 
     @classmethod
     def build(cls, run: RunConfig, device: torch.device, world: int, init_from: Path | None,
-              networks: Networks | None, precision: str = "fp32") -> "_Optimisation":
+              networks: Networks | None, *, precision: str = "fp32") -> "_Optimisation":
         torch.manual_seed(run.seed)
         nets = networks or build_networks(run.model)
         if init_from is not None:
@@ -472,6 +495,25 @@ class _Optimisation:
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=run.lr_step, gamma=run.lr_gamma)
         scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
         return cls(nets, depth_model, pose_model, params, optimizer, scheduler, scaler)
+
+    def step(self, step: int, checkpoint: Checkpoint, out: dict) -> None:
+        """Adam's step on the gradients backward left, and the rate's schedule; stops the run
+        (checkpoint.guard) on non-finite gradients. Under fp16 the scaler skips a step whose
+        gradients overflowed, and the rate then stays as it was."""
+        self.scaler.unscale_(self.optimizer)
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.params, float("inf"))
+        if not self.scaler.is_enabled():
+            checkpoint.guard(step, bool(torch.isfinite(grad_norm)), "gradients", out)
+            self.optimizer.step()
+            self.scheduler.step()
+            return
+        scale = self.scaler.get_scale()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        if self.scaler.get_scale() >= scale:
+            self.scheduler.step()
+        # gradients that overflow even unscaled are not an fp16 overflow but non-finite: stop, as fp32 does
+        checkpoint.guard(step, self.scaler.get_scale() >= MIN_LOSS_SCALE, "gradients at every fp16 loss scale", out)
 
     def snapshot(self) -> dict:
         """What a checkpoint holds of the run beside its step."""

@@ -42,7 +42,7 @@ class ValSet:
 def validation_pass(depth_net: torch.nn.Module, pose_net: torch.nn.Module, val: ValSet,
                     batch_loss: Callable[[torch.nn.Module, torch.nn.Module, dict], torch.Tensor],
                     to_depth: Callable[[torch.Tensor], torch.Tensor],
-                    metrics: Callable[[np.ndarray, np.ndarray], dict] | None, label_free: Callable | None = None,
+                    *, metrics: Callable[[np.ndarray, np.ndarray], dict] | None, label_free: Callable | None = None,
                     chunk: int = 16) -> dict:
     """Score the networks on the val split; their train/eval modes are left as they were.
 

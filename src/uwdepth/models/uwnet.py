@@ -72,7 +72,7 @@ class DenseGenerator(nn.Module):
     """
 
     def __init__(self, in_channels: int, out_channels: int, blocks: int = 5, layers: int = 4, growth: int = 12,
-                 stem: int = 32, head: int = 128, residual: int = 3) -> None:
+                 *, stem: int = 32, head: int = 128, residual: int = 3) -> None:
         super().__init__()
         self.blocks = blocks
         self.stem = nn.Sequential(nn.Conv2d(in_channels, stem, 7, padding=3), nn.InstanceNorm2d(stem, affine=True),
@@ -147,7 +147,7 @@ class UWNet(nn.Module):
     and a discriminator per domain."""
 
     def __init__(self, blocks: int = 5, layers: int = 4, growth: int = 12, stem: int = 32, head: int = 128,
-                 residual: int = 3, disc_base: int = 64) -> None:
+                 *, residual: int = 3, disc_base: int = 64) -> None:
         super().__init__()
         kwargs = dict(blocks=blocks, layers=layers, growth=growth, stem=stem, head=head, residual=residual)
         self.to_rgbd = DenseGenerator(3, 4, **kwargs)

@@ -92,8 +92,8 @@ def step_speed(model: ModelConfig, size: tuple[int, int, int], precision: str, r
     times = []
     for k in range(rounds + 2):
         start = time.perf_counter()
-        loss = training_losses(nets.depth, nets.pose, data, BENCH_LOSS, model, (0, -1, 1),
-                               torch.Generator().manual_seed(k), autocast=AUTOCAST[precision])["loss"]
+        loss = training_losses(nets.depth, nets.pose, data, BENCH_LOSS, model, frame_ids=(0, -1, 1),
+                               noise_generator=torch.Generator().manual_seed(k), autocast=AUTOCAST[precision])["loss"]
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
         scaler.step(optimizer)
@@ -115,7 +115,7 @@ def rendered_cache(folder: Path, height: int, width: int) -> Path:
     sources.build_synthetic(SyntheticConfig(scenes=2, frames=24, width=160, height=120), raw, progress=False)
     _, scenes = layout.load_dataset(raw)
     split = layout.split_scenes(scenes, test_frames=2, val_frames=2, train_only=[])
-    cache.build_cache(scenes, split, folder / "cache", width, height, HomomorphicConfig(), progress=False)
+    cache.build_cache(scenes, split, folder / "cache", width, height, homomorphic=HomomorphicConfig(), progress=False)
     return folder / "cache"
 
 

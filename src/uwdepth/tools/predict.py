@@ -208,12 +208,13 @@ class RangeScales:
         rng, u, v, radius = row
         scale = scale_from_range(depth, rng, u, v, radius)
         where = "centre pixel" if u is None and v is None else f"pixel ({u}, {v})"
-        done = [self._fill(p, n, item, position, name, scale) for p, n, item in self.pending]
+        done = [self._fill(p, n, item, position, name, next_scale=scale) for p, n, item in self.pending]
         self.pending = []
         self.last = (position, name, scale)
         return done + [Scaled(name, payload, scale, "measured", f"range {rng} m at the {where}")]
 
-    def _fill(self, position: int, name: str, payload, next_position: int, next_name: str, next_scale: float) -> Scaled:
+    def _fill(self, position: int, name: str, payload, next_position: int, next_name: str, *,
+              next_scale: float) -> Scaled:
         if self.last is None:  # before the first logged frame
             return Scaled(name, payload, next_scale, "nearest", f"the range of frame {next_name}")
         last_position, last_name, last_scale = self.last

@@ -123,7 +123,7 @@ LEVER_VERDICTS = {"channels_last": "kept: training converts both networks",
                                          f"{MATMUL_RATIO_CHANNELS_LAST} x B*H_out*W_out (models/conv.py); measured "
                                          "on channels_last networks against channels_last alone, since training "
                                          "runs them so (contiguous tensors keep 32 x)",
-                  "photometric_by_hand": "kept: the photometric error's backward written out (losses._PhotometricError)",
+                  "photometric_by_hand": "kept: the photometric error's backward written out (ssim._PhotometricError)",
                   "lanes": "kept: training runs the two networks side by side on CPU with >= 2 threads, one process, "
                            "ResNet-18 + Monodepth2 at the pose width (uwdepth.method.lanes)",
                   "compiled_loss": "not kept by default: each loss configuration compiles once per cache"}

@@ -12,6 +12,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from unittest import mock
 
@@ -26,7 +28,7 @@ from uwdepth.method import train as training
 from uwdepth.method.lanes import NetworkLanes, backward_networks, forward_networks, lanes_for
 from uwdepth.method.train import Batcher, predict_poses, training_losses
 from uwdepth.models import conv
-from uwdepth.models.build import build_networks
+from uwdepth.models.build import Networks, build_networks
 from uwdepth.tools.bench.reference import plain_march, reference_losses, straightforward_homomorphic
 
 # The loss every training measurement runs: the full method at the paper's 25x25 LVW window.
@@ -66,12 +68,23 @@ def _alternate(fns: dict, rounds: int, warmup: int = 2) -> dict[str, float]:
 def _both_losses(nets, batch: dict, model: ModelConfig, frame_ids, noise) -> tuple[float, float]:
     """The project's and the reference's loss of one batch, without gradients."""
     gen = torch.Generator().manual_seed(1)
-    ours = float(training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, gen)["loss"])
-    return ours, float(reference_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, noise))
+    ours = float(training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids=frame_ids,
+                                 noise_generator=gen)["loss"])
+    return ours, float(reference_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids=frame_ids,
+                                        noise=noise))
+
+
+def _flops(step: Callable) -> int:
+    """The floating-point operations of one call of step, as torch's FLOP counter counts them."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        step()
+    return counter.get_total_flops()
 
 
 def bench_training(model: ModelConfig, height: int, width: int, batch_size: int, rounds: int,
-                   probe: str | None = None, device: torch.device | None = None, bf16: bool | None = None) -> dict:
+                   *, probe: str | None = None, device: torch.device | None = None, bf16: bool | None = None) -> dict:
     """The training step's speed against the reference's, on device (default: the pipeline's
     choice) with bf16 autocast or not (default: the pipeline's, on GPU only)."""
     frame_ids = (0, -1, 1)
@@ -80,12 +93,9 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
     device = device or select_device("auto")
     bf16 = device.type == "cuda" if bf16 is None else bf16
     torch.manual_seed(0)
-    nets = build_networks(model)
-    nets.depth.to(device, memory_format=torch.channels_last)  # as training runs them, on both sides
-    nets.pose.to(device, memory_format=torch.channels_last)
+    nets, params = _networks_as_trained(model, device)  # on both sides
     batch = {k: v.to(device) for k, v in _synthetic_batch(batch_size, height, width).items()}
     noise = (torch.randn(2, batch_size, 1, height, width, generator=torch.Generator().manual_seed(1)) * 1e-5).to(device)
-    params = list(nets.depth.parameters()) + list(nets.pose.parameters())
 
     def sync():
         if device.type == "cuda":
@@ -93,7 +103,8 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
 
     def project_step(lanes: NetworkLanes | None = None):
         gen = torch.Generator().manual_seed(1)
-        loss = training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, gen, autocast=bf16,
+        loss = training_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids=frame_ids,
+                               noise_generator=gen, autocast=bf16,
                                lanes=lanes)["loss"]
         backward_networks(lanes, loss)
         for p in params:
@@ -103,7 +114,7 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
 
     def reference_step():
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            loss = reference_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids, noise)
+            loss = reference_losses(nets.depth, nets.pose, batch, BENCH_LOSS, model, frame_ids=frame_ids, noise=noise)
         loss.float().backward()
         for p in params:
             p.grad = None
@@ -123,11 +134,7 @@ def bench_training(model: ModelConfig, height: int, width: int, batch_size: int,
     # The profiler and the FLOP counter see only the calling thread: both take the step without the
     # lanes, the same ops one after the other.
     profile = _profile(project_step)
-    from torch.utils.flop_counter import FlopCounterMode
-
-    with FlopCounterMode(display=False) as counter:
-        project_step()
-    flops = counter.get_total_flops()
+    flops = _flops(project_step)
     return {"device": str(device), "bf16_autocast": bf16, "height": height, "width": width, "batch": batch_size,
             "lanes": list(lanes.lane_threads) if lanes is not None else None, "encoder": model.encoder,
             "decoder": model.decoder, "width_multiplier": model.width,
@@ -171,8 +178,8 @@ def paper_probe(height: int, width: int, batch: int, limit_gb: float) -> dict:
     times = []
     for k in range(3):
         start = time.perf_counter()
-        loss = training_losses(nets.depth, nets.pose, data, BENCH_LOSS, model, (0, -1, 1),
-                               torch.Generator().manual_seed(k))["loss"]
+        loss = training_losses(nets.depth, nets.pose, data, BENCH_LOSS, model, frame_ids=(0, -1, 1),
+                               noise_generator=torch.Generator().manual_seed(k))["loss"]
         loss.backward()
         for p in params:
             p.grad = None
@@ -406,9 +413,9 @@ def _pose_per_source(pose_net, inputs: torch.Tensor, frame_ids) -> list[torch.Te
 
 
 def _photometric_by_autograd(x: torch.Tensor, y: torch.Tensor, alpha: float) -> torch.Tensor:
-    """losses._PhotometricError's forward as plain ops, for autograd to derive the backward
+    """ssim._PhotometricError's forward as plain ops, for autograd to derive the backward
     (the lever "photometric_by_hand" off). x: [N,B,C,H,W]; y: [B,C,H,W]. Returns [N,B,1,H,W]."""
-    from uwdepth.method.losses import ssim_loss
+    from uwdepth.method.ssim import ssim_loss
 
     return alpha * (x - y).abs().mean(2, keepdim=True) + (1 - alpha) * ssim_loss(x, y).mean(2, keepdim=True)
 
@@ -416,10 +423,10 @@ def _photometric_by_autograd(x: torch.Tensor, y: torch.Tensor, alpha: float) -> 
 def _with_autograd_photometric(step):
     """The step with the photometric error's hand-written backward off: the same forward
     arithmetic, recorded by autograd."""
-    from uwdepth.method import losses
+    from uwdepth.method import ssim
 
     def run():
-        with mock.patch.object(losses._PhotometricError, "apply", _photometric_by_autograd):
+        with mock.patch.object(ssim._PhotometricError, "apply", _photometric_by_autograd):
             return step()
     return run
 
@@ -454,13 +461,14 @@ def bench_levers(height: int, width: int, batch_size: int, rounds: int, compile_
     channels_last.pose.to(memory_format=torch.channels_last)
     compiled = torch.compile(self_supervised_loss, dynamic=False) if compile_loss else None
 
-    def step(networks=nets, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source, photometric_by_hand=False,
-             lanes=None, matmul_weight_grads=False):
+    def step(networks=nets, *, autocast=False, loss_fn=self_supervised_loss, poses=_pose_per_source,
+             photometric_by_hand=False, lanes=None, matmul_weight_grads=False):
         def run():
             params = list(networks.depth.parameters()) + list(networks.pose.parameters())
             with mock.patch.object(training, "predict_poses", poses), _weight_grads_by_matmul(matmul_weight_grads):
-                out = training_losses(networks.depth, networks.pose, batch, loss, model, frame_ids,
-                                      torch.Generator().manual_seed(1), autocast=autocast, loss_fn=loss_fn, lanes=lanes)
+                out = training_losses(networks.depth, networks.pose, batch, loss, model, frame_ids=frame_ids,
+                                      noise_generator=torch.Generator().manual_seed(1), autocast=autocast,
+                                      loss_fn=loss_fn, lanes=lanes)
                 backward_networks(lanes, out["loss"].float())
             for p in params:
                 p.grad = None
@@ -507,6 +515,53 @@ def bench_processes(steps: int = 6) -> dict:
             "wall_s": time.perf_counter() - start, "cores": cores}
 
 
+def _networks_as_trained(model: ModelConfig, device: torch.device | None = None) -> tuple[Networks, list]:
+    """Fresh networks in channels_last, as training runs them (on device, if given), and their parameters."""
+    nets = build_networks(model)
+    for net in (nets.depth, nets.pose):
+        net.to(device, memory_format=torch.channels_last)
+    return nets, list(nets.depth.parameters()) + list(nets.pose.parameters())
+
+
+def _uwdepth_sides(nets: Networks, params: list, batch: dict, loss: LossConfig, model: ModelConfig,
+                   *, lanes: NetworkLanes | None) -> dict:
+    """uwdepth's step as training runs it ("uwdepth"), the same step with one lever off at a time, and
+    the networks alone (the floor of any loss): name -> a call that takes one step and returns its loss."""
+    def ours(lanes: NetworkLanes | None = lanes) -> float:
+        out = training_losses(nets.depth, nets.pose, batch, loss, model, frame_ids=(0, -1, 1),
+                              noise_generator=torch.Generator().manual_seed(1), lanes=lanes)
+        backward_networks(lanes, out["loss"])
+        for p in params:
+            p.grad = None
+        return float(out["loss"].detach())
+
+    def ours_onednn_weight_grads() -> float:
+        """The lever off: every weight gradient from oneDNN, small maps included."""
+        with _weight_grads_by_matmul(False):
+            return ours()
+
+    def ours_pose_per_source() -> float:
+        """The lever off: one pose-net call per source."""
+        with mock.patch.object(training, "predict_poses", _pose_per_source):
+            return ours()
+
+    def networks_alone() -> float:
+        """Both networks' forward and backward (as ours runs them), a trivial loss."""
+        outputs, poses = forward_networks(lanes, lambda: nets.depth(batch["inputs"][:, 0]),
+                                          lambda: predict_poses(nets.pose, batch["inputs"], (0, -1, 1)))
+        total = sum(v.mean() for v in outputs.values()) + sum(T.mean() for T in poses)
+        backward_networks(lanes, total)
+        for p in params:
+            p.grad = None
+        return float(total.detach())
+
+    sides = {"uwdepth": ours, "onednn_weight_grads": ours_onednn_weight_grads, "pose_per_source": ours_pose_per_source,
+             "autograd_photometric": _with_autograd_photometric(ours), "networks": networks_alone}
+    if lanes is not None:  # the lever off: both networks on every thread, one after the other
+        sides["one_after_another"] = partial(ours, None)
+    return sides
+
+
 def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> dict:
     """uwdepth's step against the original Monodepth2 ``Trainer.process_batch`` plus backward, at
     full width (ResNet-18 depth and separate pose networks), Monodepth2's loss, fp32, alternating."""
@@ -518,57 +573,8 @@ def bench_monodepth2(height: int, width: int, batch_size: int, rounds: int) -> d
     try:
         with monodepth2_imports() as trainer, lanes_for(torch.device("cpu"), model) as lanes:  # ours as training runs it
             original = monodepth2_step(trainer, batch["inputs"], batch["K"])
-            nets = build_networks(model)
-            nets.depth.to(memory_format=torch.channels_last)  # as training runs them
-            nets.pose.to(memory_format=torch.channels_last)
-            params = list(nets.depth.parameters()) + list(nets.pose.parameters())
-
-            def ours(lanes: NetworkLanes | None = lanes) -> float:
-                out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
-                                      torch.Generator().manual_seed(1), lanes=lanes)
-                backward_networks(lanes, out["loss"])
-                for p in params:
-                    p.grad = None
-                return float(out["loss"].detach())
-
-            def ours_one_after_another() -> float:
-                """The lever off: both networks on every thread, one after the other."""
-                return ours(None)
-
-            def ours_onednn_weight_grads() -> float:
-                """The lever off: every weight gradient from oneDNN, small maps included."""
-                with _weight_grads_by_matmul(False):
-                    return ours()
-
-            def ours_autograd_photometric() -> float:
-                """The lever off: autograd derives the photometric error's backward."""
-                return _with_autograd_photometric(ours)()
-
-            def ours_pose_per_source() -> float:
-                """The lever off: one pose-net call per source."""
-                with mock.patch.object(training, "predict_poses", _pose_per_source):
-                    return ours()
-
-            def networks_alone() -> float:
-                """The floor of any loss: both networks' forward and backward (as ours runs them), a trivial loss."""
-                def depth():
-                    return nets.depth(batch["inputs"][:, 0])
-
-                def pose():
-                    return predict_poses(nets.pose, batch["inputs"], (0, -1, 1))
-
-                outputs, poses = forward_networks(lanes, depth, pose)
-                total = sum(v.mean() for v in outputs.values()) + sum(T.mean() for T in poses)
-                backward_networks(lanes, total)
-                for p in params:
-                    p.grad = None
-                return float(total.detach())
-
-            sides = {"monodepth2": original, "uwdepth": ours, "onednn_weight_grads": ours_onednn_weight_grads,
-                     "pose_per_source": ours_pose_per_source, "autograd_photometric": ours_autograd_photometric,
-                     "networks": networks_alone}
-            if lanes is not None:
-                sides["one_after_another"] = ours_one_after_another
+            nets, params = _networks_as_trained(model)
+            sides = {"monodepth2": original, **_uwdepth_sides(nets, params, batch, loss, model, lanes=lanes)}
             times = _alternate_times(sides, rounds)
             seconds = {k: float(np.median(v)) for k, v in times.items()}
     except ImportError as err:

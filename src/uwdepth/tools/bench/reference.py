@@ -68,7 +68,7 @@ def _reference_project(points, K, T, h, w):
     return (pix - 0.5) * 2
 
 
-def reference_losses(depth_net, pose_net, batch: dict, loss: LossConfig, model: ModelConfig, frame_ids, noise):
+def reference_losses(depth_net, pose_net, batch: dict, loss: LossConfig, model: ModelConfig, *, frame_ids, noise):
     """The same loss as :func:`uwdepth.method.train.training_losses`, written the plain way:
     a loop over scales and sources, one pose-net call per source, separate SSIM pools."""
     inputs, targets = batch["inputs"], batch["targets"]

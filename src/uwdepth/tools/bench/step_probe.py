@@ -62,8 +62,8 @@ def main(threads: int, steps: int, keep: bool = False) -> dict:
         extra = {} if lanes is None else {"lanes": lanes}
         for k in range(steps + 2):
             start = time.perf_counter()
-            out = training_losses(nets.depth, nets.pose, batch, loss, model, (0, -1, 1),
-                                  torch.Generator().manual_seed(1), **extra)
+            out = training_losses(nets.depth, nets.pose, batch, loss, model, frame_ids=(0, -1, 1),
+                                  noise_generator=torch.Generator().manual_seed(1), **extra)
             out["loss"].backward() if lanes is None else lanes.backward(out["loss"])
             for p in params:
                 p.grad = None
