@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from uwdepth.comparisons import RESERVED_NAMES, zero_shot
+from uwdepth.comparisons import RESERVED_NAMES
+from uwdepth.comparisons import zero_shot as zero_shot_rows
 from uwdepth.composition import hand_edit_warning, hand_edits
 from uwdepth.errors import ConfigError
 from uwdepth.textfiles import load_yaml
@@ -301,7 +302,7 @@ class EvalConfig:
     bg_scenes: list[str] = _names()
     batch_size: int = _bounded(16, 1, 4096)
     # A zero-shot comparison row's weights folder by its name (uwdepth.comparisons); null skips the row.
-    zero_shot: dict[str, str | None] = field(default_factory=dict)
+    zero_shot: dict[str, str | None] = field(default_factory=lambda: {c.name: None for c in zero_shot_rows()})
 
 
 @dataclass(frozen=True)
@@ -535,7 +536,7 @@ def _check_cutoffs(augment: AugmentConfig, key: str) -> None:
 
 def _check_consistency(params: Params) -> None:
     _check_cutoffs(params.augment, "augment")
-    known = {c.name for c in zero_shot()}
+    known = {c.name for c in zero_shot_rows()}
     for name in params.eval.zero_shot:
         if name not in known:
             raise ConfigError(f"params.yaml: eval.zero_shot.{_shorten(name)} is no zero-shot comparison row "
