@@ -147,7 +147,8 @@ eval:
   max_depth: 80.0
   bg_scenes: []
   batch_size: 16
-  zero_shot: {}
+  zero_shot:
+    depth_anything: null
 report:
   preview_frames: 4
   max_frame_gap: 6

@@ -173,7 +173,8 @@ eval:
   max_depth: 80.0
   bg_scenes: ???             # empty: every scene with background masks
   batch_size: 16
-  zero_shot: {}              # a zero-shot comparison row's weights folder by name (src/uwdepth/comparisons.py)
+  zero_shot:                 # a zero-shot comparison row's weights folder by name (src/uwdepth/comparisons.py)
+    depth_anything: null     # a Depth Anything V2 folder saved by save_pretrained (the foundation extra)
 
 report:
   preview_frames: 4

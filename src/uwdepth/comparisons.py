@@ -46,6 +46,8 @@ COMPARISONS = (
     Comparison("udcp", "UDCP prior", "evaluate_priors", "priors", PREDICTION),
     Comparison("constant", "constant depth", "evaluate_priors", "priors", PREDICTION),
     Comparison("average_scene", "average scene (mean train GT)", "evaluate_priors", "priors", PREDICTION),
+    Comparison("depth_anything", "Depth Anything V2 (zero-shot)", "evaluate_priors", "priors", PREDICTION,
+               predictor="uwdepth.models.foundation:predict_disparity"),
 )
 BY_NAME = {c.name: c for c in COMPARISONS}
 # Names a trained row may not take: the comparisons', their reports', and the starts' folder.
