@@ -30,6 +30,22 @@ def test_the_readmes_footage_table_is_the_trials_own():
     assert table in (REPO / "README.md").read_text()
 
 
+def test_the_trials_project_copy_holds_every_dependency_no_stage_makes(tmp_path):
+    """The footage trial runs the README's command in a copy of the project: every dvc.yaml dep that
+    no stage writes (code, conf, the committed start) is in that copy."""
+    import yaml
+
+    from uwdepth.tools import footage_trial
+
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    bodies = [stage.get("do", stage) for stage in stages.values()]
+    made = {next(iter(o)) if isinstance(o, dict) else o for body in bodies for o in body.get("outs", [])}
+    deps = {d for body in bodies for d in body.get("deps", []) if "${" not in d}
+    unmade = {d for d in deps if d not in made and not any(o.startswith(d + "/") for o in made)}
+    copy = footage_trial._project_copy(REPO, tmp_path / "copy")
+    assert unmade and sorted(d for d in unmade if not (copy / d).exists()) == []
+
+
 def test_a_rescored_trial_names_the_commit_that_trained_it_and_the_one_that_scored_it():
     from uwdepth.tools import footage_trial
 

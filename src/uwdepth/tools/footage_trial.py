@@ -38,7 +38,7 @@ DIVES = {
 }
 FRAMES, WIDTH, HEIGHT = 240, 320, 192
 PROJECT = ["dvc.yaml", "params.yaml", "stages", "src", "conf", "hydra_plugins", ".dvcignore", ".gitignore",
-           "data/.gitignore", "reports/pilot", ".dvc/plots", ".dvc/config"]
+           "data/.gitignore", "reports/pilot", ".dvc/plots", ".dvc/config", "starts"]
 
 
 def _run(args: list[str], cwd: Path, code: Path | None = None) -> str:
