@@ -244,7 +244,11 @@ stages:
       - data/raw
       - data/splits
     params:
-      - eval
+      - eval.test_frames        # eval but zero_shot, which only evaluate_priors reads
+      - eval.min_depth
+      - eval.max_depth
+      - eval.bg_scenes
+      - eval.batch_size
       - pretrain.seeds
       - train.device
     outs:
@@ -283,7 +287,11 @@ stages:
         - data/raw
         - data/splits
       params:
-        - eval
+        - eval.test_frames        # eval but zero_shot, which only evaluate_priors reads
+        - eval.min_depth
+        - eval.max_depth
+        - eval.bg_scenes
+        - eval.batch_size
         - train.seeds
         - train.device
       outs:                         # persist: as train's
@@ -364,7 +372,11 @@ stages:
       - data/raw
       - data/splits
     params:
-      - eval
+      - eval.test_frames        # eval but zero_shot, which only evaluate_priors reads
+      - eval.min_depth
+      - eval.max_depth
+      - eval.bg_scenes
+      - eval.batch_size
       - uwnet.enabled
       - train.device
     outs:

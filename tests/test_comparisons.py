@@ -84,3 +84,11 @@ def test_a_zero_shot_row_is_scored_where_its_weights_are_given(tmp_path, monkeyp
     assert list(scored) == ["fake"] and scored["fake"]["overall"]["abs_rel"] == 0.0
     assert evaluate.evaluate_zero_shot(test, frames, {"fake": None}, 1e-3, 80.0) == {}
     sys.modules.pop("fake_zero_shot", None)
+
+
+def test_only_the_stage_that_scores_zero_shot_rows_tracks_their_weights():
+    """Naming a zero-shot row's weights re-runs evaluate_priors, not every row's evaluation."""
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    tracking = {name for name, stage in stages.items()
+                if {"eval", "eval.zero_shot"} & set(stage.get("do", stage).get("params", []))}
+    assert tracking == {c.stage for c in comparisons.zero_shot()} == {"evaluate_priors"}
